@@ -49,3 +49,11 @@ def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     vn = np.stack([np.bincount(flat, weights=np.repeat(fn[:, c], 3), minlength=len(vertices))
                    for c in range(3)], axis=1)
     return vn / np.maximum(np.linalg.norm(vn, axis=1, keepdims=True), 1e-20)
+
+
+def normalized_to_sphere(mesh: Mesh, radius: float = 0.5) -> Mesh:
+    """A copy of `mesh` moved and scaled uniformly so that it fits in a sphere of `radius` around
+    the origin, centred on its bounding-box centre (how the benchmarks place a user's object)."""
+    center = 0.5 * (mesh.vertices.min(axis=0) + mesh.vertices.max(axis=0))
+    extent = np.linalg.norm(mesh.vertices - center, axis=1).max()
+    return mesh.copy(vertices=(mesh.vertices - center) * (radius / max(extent, 1e-12)))

@@ -1,0 +1,214 @@
+"""The `meshformer` command (also `python -m meshformer_core`).
+
+Each subcommand is a thin handler over library functions. Bad input raises `InputError` anywhere
+below; `main` turns it into one message (and an ``error`` event with ``--progress jsonl``) and exit
+code 2. Heavy modules are imported inside the handlers so that `doctor` and argument errors stay
+fast and never fail on a broken torch.
+"""
+
+import argparse
+import json
+import os
+import sys
+import traceback
+
+from meshformer_core import protocol
+from meshformer_core.errors import InputError
+
+PRESETS = ("fast", "default", "high")
+ENGINES = ("fit", "network", "network+fit")
+
+
+def _add_progress(parser):
+    parser.add_argument("--progress", choices=("jsonl", "bar", "quiet"), default="bar",
+                        help="jsonl: protocol events on stdout (the add-on); bar: a progress bar "
+                             "on stderr (default); quiet: nothing")
+
+
+def _strength(text):
+    value = float(text)
+    if not 0.0 <= value <= 1.0:
+        raise argparse.ArgumentTypeError("must be between 0 and 1")
+    return value
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="meshformer", description=__doc__.splitlines()[0])
+    parser.add_argument("--threads", type=int, default=0,
+                        help="CPU threads for torch and numpy (default: all cores)")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("reconstruct", help="view set -> enhanced, UV-textured mesh")
+    p.add_argument("views", nargs="?", help="view-set folder (transforms.json)")
+    p.add_argument("-o", "--out", required=True, help="output folder (replaced on success)")
+    p.add_argument("--zero123pp", nargs=2, metavar=("RGB_GRID", "NORMAL_GRID"),
+                   help="read Zero123++ v1.2 grid images instead of a view set")
+    p.add_argument("--preset", choices=PRESETS, default="default")
+    p.add_argument("--engine", choices=ENGINES, default="fit")
+    p.add_argument("--weights", help="network checkpoint (engine network / network+fit)")
+    p.add_argument("--texture-size", type=int, default=1024)
+    p.add_argument("--no-enhance", action="store_true", help="skip the geometry enhancement")
+    p.add_argument("--enhance-strength", type=_strength, default=0.9,
+                   help="0..1, the weight of the normal term (position weight = 1 - strength)")
+    _add_progress(p)
+    p.set_defaults(handler=cmd_reconstruct)
+
+    p = sub.add_parser("enhance", help="Nehab geometry enhancement of any mesh")
+    p.add_argument("mesh")
+    p.add_argument("-o", "--out", required=True, help="output mesh (.glb, .obj or .ply)")
+    source = p.add_mutually_exclusive_group(required=True)
+    source.add_argument("--views", help="target normals from this view set")
+    source.add_argument("--normal-map", action="store_true",
+                        help="target normals from the mesh's own normal map, via its UVs")
+    source.add_argument("--vertex-normals", action="store_true",
+                        help="target normals stored in the file (e.g. PLY nx/ny/nz)")
+    p.add_argument("--lam", type=float, default=0.1, help="position weight in (0, 1)")
+    p.add_argument("--iterations", type=int, default=3)
+    p.add_argument("--subdivide", type=int, default=0, help="midpoint subdivisions first")
+    _add_progress(p)
+    p.set_defaults(handler=cmd_enhance)
+
+    p = sub.add_parser("render", help="render a view set of a mesh (standard layout)")
+    p.add_argument("mesh")
+    p.add_argument("-o", "--out", required=True, help="view-set folder to write")
+    p.add_argument("--resolution", type=int, default=320)
+    p.add_argument("--distance", type=float, default=2.0)
+    p.add_argument("--normalize", action="store_true",
+                   help="first fit the mesh into a sphere of radius 0.5 at the origin")
+    p.set_defaults(handler=cmd_render)
+
+    p = sub.add_parser("preview", help="turntable contact sheet of a mesh")
+    p.add_argument("mesh")
+    p.add_argument("-o", "--out", required=True, help="PNG to write")
+    p.add_argument("--views", type=int, default=8)
+    p.add_argument("--size", type=int, default=256)
+    p.set_defaults(handler=cmd_preview)
+
+    p = sub.add_parser("evaluate", help="DESIGN.md's metrics of PRED against GT, as JSON")
+    p.add_argument("pred")
+    p.add_argument("gt")
+    p.add_argument("--samples", type=int, default=100_000)
+    p.add_argument("--no-colour", action="store_true")
+    p.set_defaults(handler=cmd_evaluate)
+
+    p = sub.add_parser("doctor", help="versions, threads, weights and optional pieces")
+    p.add_argument("--json", action="store_true")
+    p.add_argument("--weights", help="a checkpoint to check")
+    p.set_defaults(handler=cmd_doctor)
+
+    from meshformer_core.train import cli as train_cli
+    train_cli.register(sub)
+    return parser
+
+
+def _reporter(args) -> protocol.Reporter:
+    return protocol.Reporter(getattr(args, "progress", "quiet"))
+
+
+def cmd_reconstruct(args) -> int:
+    from meshformer_core import pipeline, views as views_io
+
+    reporter = args.reporter
+    reporter.progress("load", 0.0, "reading views")
+    if args.zero123pp:
+        views = views_io.load_zero123pp(*args.zero123pp)
+    elif args.views:
+        views = views_io.load_view_set(args.views)
+    else:
+        raise InputError("no input: give a view-set folder or --zero123pp RGB_GRID NORMAL_GRID",
+                         "e.g. meshformer reconstruct my_views -o out")
+    options = pipeline.Options(preset=args.preset, engine=args.engine, weights=args.weights,
+                               texture_size=args.texture_size, enhance=not args.no_enhance,
+                               enhance_strength=args.enhance_strength)
+    outputs = pipeline.reconstruct(views, args.out, options, reporter)
+    reporter.done(outputs)
+    return protocol.EXIT_OK
+
+
+def cmd_enhance(args) -> int:
+    from meshformer_core import pipeline
+
+    outputs = pipeline.enhance_file(args.mesh, args.out, views_dir=args.views,
+                                    normal_map=args.normal_map,
+                                    vertex_normals=args.vertex_normals, lam=args.lam,
+                                    iterations=args.iterations, subdivide=args.subdivide,
+                                    reporter=args.reporter)
+    args.reporter.done(outputs)
+    return protocol.EXIT_OK
+
+
+def cmd_render(args) -> int:
+    import numpy as np
+
+    from meshformer_core import layout, mesh_io, render, views as views_io
+    from meshformer_core.mesh import normalized_to_sphere
+
+    mesh = mesh_io.load_mesh(args.mesh)
+    if args.normalize:
+        mesh = normalized_to_sphere(mesh)
+    cameras = np.array(layout.standard_cameras(distance=args.distance))
+    views = render.render_view_set(mesh, cameras, np.radians(layout.FOV_DEG),
+                                   args.resolution, args.resolution)
+    views_io.write_view_set(views, args.out)
+    print(os.path.abspath(args.out))
+    return protocol.EXIT_OK
+
+
+def cmd_preview(args) -> int:
+    from meshformer_core import mesh_io, preview
+
+    preview.preview(mesh_io.load_mesh(args.mesh), args.out, views=args.views, size=args.size)
+    print(os.path.abspath(args.out))
+    return protocol.EXIT_OK
+
+
+def cmd_evaluate(args) -> int:
+    from meshformer_core import mesh_io, metrics
+
+    scores = metrics.evaluate(mesh_io.load_mesh(args.pred), mesh_io.load_mesh(args.gt),
+                              samples=args.samples, colour=not args.no_colour)
+    print(json.dumps(scores, indent=2))
+    return protocol.EXIT_OK
+
+
+def cmd_doctor(args) -> int:
+    from meshformer_core import doctor
+
+    report = doctor.check(weights=args.weights)
+    print(json.dumps(report, indent=2) if args.json else doctor.format_report(report))
+    return protocol.EXIT_OK if report["ok"] else protocol.EXIT_INTERNAL
+
+
+def _set_threads(threads: int) -> None:
+    if threads > 0:
+        for name in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
+            os.environ[name] = str(threads)
+        try:
+            import torch
+            torch.set_num_threads(threads)
+        except ImportError:
+            pass
+
+
+def main(argv=None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    _set_threads(args.threads)
+    args.reporter = _reporter(args)
+    try:
+        return args.handler(args)
+    except InputError as error:
+        args.reporter.error(error.message, error.hint)
+        return protocol.EXIT_BAD_INPUT
+    except KeyboardInterrupt:
+        args.reporter.error("cancelled")
+        return 130
+    except Exception as error:  # an internal failure: the traceback is for the log, not the user
+        traceback.print_exc(file=sys.stderr)
+        args.reporter.error(f"internal error: {type(error).__name__}: {error}",
+                            "this is a bug; the log above has the details")
+        return protocol.EXIT_INTERNAL
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,198 @@
+"""The main job end to end: a view set in, an enhanced UV-textured mesh and its files out.
+
+Stages (protocol.RECONSTRUCT_STAGES): load, coarse, fine, extract, enhance (the geometry engine),
+then uv, bake, export here. Every stage's wall time goes into report.json.
+"""
+
+import os
+import time
+from dataclasses import asdict, dataclass
+from typing import Optional
+
+import numpy as np
+
+from meshformer_core.errors import InputError
+from meshformer_core.mesh import Mesh
+
+
+@dataclass
+class Options:
+    """Settings of `reconstruct` (the CLI's flags)."""
+
+    preset: str = "default"           # fast | default | high
+    engine: str = "fit"               # fit | network | network+fit
+    weights: Optional[str] = None     # checkpoint for the network engines
+    texture_size: int = 1024
+    enhance: bool = True
+    enhance_strength: float = 0.9     # weight of the normal term; position weight = 1 - strength
+
+
+class _StageClock:
+    """Wall time of each stage, in the order the stages ran."""
+
+    def __init__(self):
+        self.seconds = {}
+        self._stage, self._start = None, 0.0
+
+    def start(self, stage: str) -> None:
+        self.stop()
+        self._stage, self._start = stage, time.perf_counter()
+
+    def stop(self) -> None:
+        if self._stage is not None:
+            self.seconds[self._stage] = self.seconds.get(self._stage, 0.0) + \
+                time.perf_counter() - self._start
+            self._stage = None
+
+    def add(self, seconds: dict) -> None:
+        for stage, value in seconds.items():
+            self.seconds[stage] = self.seconds.get(stage, 0.0) + float(value)
+
+
+def _check_writable(out_dir: str) -> None:
+    parent = os.path.dirname(os.path.abspath(out_dir)) or "."
+    while not os.path.exists(parent):  # the output folder's parents are created on success
+        parent = os.path.dirname(parent)
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise InputError(f"cannot write the output folder {out_dir}: {parent} is not writable",
+                         "choose another output folder (-o) or fix its permissions")
+
+
+def _view_warnings(views) -> list:
+    missing = [name for name, has in zip(views.names, views.has_normal) if not has]
+    if not missing:
+        return []
+    return [f"{len(missing)} of {views.n} frames have no normal map ({', '.join(missing[:3])}"
+            f"{', ...' if len(missing) > 3 else ''}): geometry there comes from the masks alone "
+            "and is less detailed"]
+
+
+def _geometry(views, options: Options, progress) -> dict:
+    """The engine's mesh: dict(vertices (n,3), faces (m,3), timings, ...)."""
+    if options.engine == "fit":
+        from meshformer_core import fine
+        return fine.fit_geometry(views, options.preset, progress=progress,
+                                 enhance_strength=options.enhance_strength if options.enhance
+                                 else 0.0)
+    if not options.weights:
+        raise InputError(f"engine '{options.engine}' needs trained weights",
+                         "pass --weights CHECKPOINT (made by `meshformer train`), or use --engine fit")
+    if not os.path.isfile(options.weights):
+        raise InputError(f"weights file not found: {options.weights}",
+                         "check the path, or use --engine fit, which needs no weights")
+    from meshformer_core import inference
+    return inference.run_network(views, options.weights, progress=progress,
+                                 refine_with_fit=options.engine == "network+fit",
+                                 preset=options.preset,
+                                 enhance_strength=options.enhance_strength if options.enhance
+                                 else 0.0)
+
+
+def reconstruct(views, out_dir: str, options: Options, reporter) -> dict:
+    """Reconstruct `views` (a views.ViewSet) into `out_dir`; returns the absolute paths written
+    (glb, obj, mtl, albedo, normal, report). Nothing is left in `out_dir` on failure."""
+    from meshformer_core import bake, export, uv
+
+    _check_writable(out_dir)
+    clock = _StageClock()
+    started = time.perf_counter()
+    warnings = _view_warnings(views)
+
+    geometry = _geometry(views, options, reporter.progress)
+    clock.add(geometry.get("timings", {}))
+    warnings += geometry.get("warnings", [])
+
+    clock.start("uv")
+    reporter.progress("uv", 0.0, "unwrapping")
+    vertices, faces, uvs, _ = uv.unwrap(geometry["vertices"], geometry["faces"])
+    mesh = Mesh(vertices, faces, uv=uvs)
+
+    clock.start("bake")
+    reporter.progress("bake", 0.0, "colour map")
+    mesh.albedo = geometry["bake_albedo"](mesh) if "bake_albedo" in geometry else \
+        bake.bake_albedo(mesh, views, size=options.texture_size)
+    reporter.progress("bake", 0.5, "normal map")
+    mesh.normal_map = geometry["bake_normal_map"](mesh) if "bake_normal_map" in geometry else \
+        bake.bake_normal_map(mesh, views=views, size=options.texture_size)
+
+    clock.start("export")
+    reporter.progress("export", 0.0, "writing files")
+    clock.stop()
+    report = {
+        "settings": asdict(options),
+        "input": {"frames": views.n, "width": views.w, "height": views.h,
+                  "fov_x_deg": float(np.degrees(views.fov_x))},
+        "vertices": int(len(mesh.vertices)),
+        "faces": int(len(mesh.faces)),
+        "timings_s": {k: round(v, 3) for k, v in clock.seconds.items()},
+        "warnings": warnings,
+    }
+    report["timings_s"]["total"] = round(time.perf_counter() - started, 3)
+    outputs = export.write_outputs(mesh, out_dir, report)
+    reporter.progress("export", 1.0, "done")
+    return outputs
+
+
+def _subdivide_with_uv(mesh: Mesh, times: int) -> Mesh:
+    """Midpoint subdivision that carries UVs along (enhance's --subdivide)."""
+    from meshformer_core import enhance
+
+    if times <= 0:
+        return mesh
+    vertices, faces = mesh.vertices, mesh.faces
+    uv = mesh.uv
+    for _ in range(times):
+        new_vertices, new_faces, parents = enhance.subdivide(vertices, faces, 1, return_parents=True)
+        if uv is not None:
+            uv = 0.5 * (uv[parents[:, 0]] + uv[parents[:, 1]])
+        vertices, faces = new_vertices, new_faces
+    return mesh.copy(vertices=vertices, faces=faces, uv=uv, vertex_normals=None,
+                     vertex_colors=None)
+
+
+def enhance_file(mesh_path: str, out_path: str, views_dir=None, normal_map=False,
+                 vertex_normals=False, lam=0.1, iterations=3, subdivide=0, reporter=None) -> dict:
+    """`meshformer enhance`: the Nehab solve on a mesh file with target normals from a view set,
+    the mesh's own normal map, or its stored vertex normals; materials and UVs survive."""
+    from meshformer_core import bake, enhance, mesh_io
+
+    if not 0.0 < lam < 1.0:
+        raise InputError(f"--lam must be between 0 and 1 (got {lam})",
+                         "0.1 trusts the normals, 0.9 keeps the positions")
+    if os.path.splitext(out_path)[1].lower() not in (".glb", ".obj", ".ply"):
+        raise InputError(f"unsupported output format: {out_path}", "use .glb, .obj or .ply")
+    _check_writable(out_path)
+    reporter.progress("load", 0.0, "reading mesh")
+    mesh = mesh_io.load_mesh(mesh_path)
+    if vertex_normals and mesh.vertex_normals is None:
+        raise InputError(f"{mesh_path} stores no vertex normals",
+                         "use --views DIR or --normal-map, or a file with normals (PLY nx/ny/nz)")
+    if normal_map and (mesh.normal_map is None or mesh.uv is None):
+        raise InputError(f"{mesh_path} has no normal map with UVs",
+                         "use --views DIR, or a mesh whose material has a normal texture")
+    if vertex_normals and subdivide:
+        raise InputError("--subdivide cannot be combined with --vertex-normals",
+                         "the stored normals belong to the original vertices")
+
+    reporter.progress("enhance", 0.0, "preparing targets")
+    mesh = _subdivide_with_uv(mesh, subdivide)
+    weights = None
+    if views_dir:
+        from meshformer_core import views as views_io
+        targets, weights = enhance.gather_target_normals(mesh.vertices, mesh.faces,
+                                                         views_io.load_view_set(views_dir))
+    elif normal_map:
+        targets = bake.decode_normal_map(mesh)
+    else:
+        targets = mesh.vertex_normals
+    reporter.progress("enhance", 0.3, "solving")
+    before = mesh.vertices
+    enhanced = enhance.combine_positions_normals(mesh.vertices, mesh.faces, targets, weights,
+                                                 lam=lam, iterations=iterations)
+    mesh = mesh.copy(vertices=enhanced,
+                     vertex_normals=None if mesh.vertex_normals is None else targets)
+    reporter.progress("export", 0.0, "writing mesh")
+    mesh_io.save_mesh(mesh, out_path)
+    moved = np.linalg.norm(enhanced - before, axis=1)
+    return {"mesh": os.path.abspath(out_path), "vertices": int(len(enhanced)),
+            "mean_displacement": float(moved.mean()), "max_displacement": float(moved.max())}
