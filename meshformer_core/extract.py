@@ -1,0 +1,190 @@
+"""Stage 3: dual marching cubes (one vertex per sign-changing cell, quads across sign-changing edges).
+
+Conventions: the SDF is negative inside. Samples sit on a lattice: lattice point (i, j, k) is at
+world position ``origin + voxel_size * (i, j, k)``; a *cell* is the cube whose lowest corner is a
+lattice point. Each cell with both signs among its 8 corners gets one vertex, the mean of the
+linearly interpolated zero crossings on its sign-changing edges. Each sign-changing lattice edge whose
+4 surrounding cells all exist gives one quad over their vertices, split along its shorter diagonal
+and ordered counter-clockwise seen from outside (its normal points from the negative end to the
+positive end of the edge).
+
+Both entry points accept numpy arrays or torch tensors. With torch, the vertex positions are computed
+with torch operations from the SDF values, so they carry gradients to them (training uses this); the
+topology (which cells and faces exist) is discrete and computed from detached values.
+"""
+
+import numpy as np
+
+# Corner k of a cell is at offset (k & 1, k >> 1 & 1, k >> 2 & 1) from its lowest corner.
+CORNERS = np.array([[k & 1, (k >> 1) & 1, (k >> 2) & 1] for k in range(8)], dtype=np.int64)
+# The 12 cell edges as pairs of corner numbers that differ in exactly one axis bit.
+EDGES = np.array([(a, a | bit) for bit in (1, 2, 4) for a in range(8) if not a & bit], dtype=np.int64)
+
+
+class _LatticeIndex:
+    """Lookup from integer lattice coordinates (k, 3) to their row in a point list, by sorted keys."""
+
+    def __init__(self, coords: np.ndarray):
+        self.low = coords.min(axis=0) - 2  # margin so that neighbours at -1 / +1 stay in range
+        self.dims = coords.max(axis=0) - self.low + 3
+        keys = self._key(coords)
+        self.order = np.argsort(keys, kind="stable")
+        self.sorted = keys[self.order]
+
+    def _key(self, coords: np.ndarray) -> np.ndarray:
+        c = coords - self.low
+        return (c[..., 0] * self.dims[1] + c[..., 1]) * self.dims[2] + c[..., 2]
+
+    def lookup(self, coords: np.ndarray) -> np.ndarray:
+        """Row of each query point (..., 3), or -1 where it is not in the list."""
+        inside = np.all((coords > self.low) & (coords < self.low + self.dims), axis=-1)
+        keys = np.where(inside, self._key(np.clip(coords, self.low, self.low + self.dims - 1)), -1)
+        pos = np.clip(np.searchsorted(self.sorted, keys), 0, len(self.sorted) - 1)
+        found = inside & (self.sorted[pos] == keys)
+        return np.where(found, self.order[pos], -1)
+
+
+def _is_torch(x) -> bool:
+    return type(x).__module__.startswith("torch")
+
+
+def _to_numpy(x) -> np.ndarray:
+    return x.detach().cpu().numpy() if _is_torch(x) else np.asarray(x)
+
+
+def _constant_like(values, array: np.ndarray):
+    """`array` as the same kind of array (and for torch, dtype and device) as `values`."""
+    if _is_torch(values):
+        import torch
+        dtype = values.dtype if array.dtype.kind == "f" else None
+        return torch.as_tensor(array, dtype=dtype, device=values.device)
+    return array
+
+
+def _cell_vertices(corner_values, cells: np.ndarray, origin, voxel_size: float):
+    """World positions (c, 3) of the vertices of active cells.
+
+    corner_values (c, 8) numpy or torch: SDF at each cell's corners (CORNERS order);
+    cells (c, 3) int64 lowest-corner lattice coordinates. Differentiable in `corner_values`.
+    """
+    v0, v1 = corner_values[:, EDGES[:, 0]], corner_values[:, EDGES[:, 1]]  # (c, 12)
+    v0_np, v1_np = _to_numpy(v0), _to_numpy(v1)
+    crossing_np = (v0_np < 0) != (v1_np < 0)
+    crossing = _constant_like(corner_values, crossing_np)
+    # Denominators of edges without a crossing are replaced so that no 0/0 poisons the gradient.
+    if _is_torch(corner_values):
+        import torch
+        t = v0 / torch.where(crossing, v0 - v1, torch.ones_like(v0))
+        t = torch.where(crossing, t, torch.zeros_like(t))
+    else:
+        t = np.where(crossing, v0 / np.where(crossing, v0 - v1, 1.0), 0.0)
+    start = _constant_like(corner_values, CORNERS[EDGES[:, 0]].astype(np.float64))  # (12, 3)
+    step = _constant_like(corner_values, (CORNERS[EDGES[:, 1]] - CORNERS[EDGES[:, 0]]).astype(np.float64))
+    local = start[None] + t[..., None] * step[None]  # (c, 12, 3) in cell units
+    weights = _constant_like(corner_values, crossing_np.astype(np.float64))
+    mean = (local * weights[..., None]).sum(1) / weights.sum(1)[:, None]
+    base = _constant_like(corner_values, cells.astype(np.float64) * voxel_size
+                          + np.asarray(origin, dtype=np.float64))
+    return base + voxel_size * mean
+
+
+def _quads(points: np.ndarray, inside: np.ndarray, point_index: _LatticeIndex,
+           cell_index: _LatticeIndex) -> np.ndarray:
+    """Quads (q, 4) of vertex (= active cell) numbers, counter-clockwise seen from outside.
+
+    points (p, 3) lattice coordinates, inside (p,) bool (SDF < 0). For a sign-changing edge along
+    axis a from point P, the four cells around it have lowest corners P - e_b - e_c, P - e_c, P,
+    P - e_b with (a, b, c) cyclic: that order turns counter-clockwise about +a.
+    """
+    quads = []
+    for a in range(3):
+        b, c = (a + 1) % 3, (a + 2) % 3
+        eye = np.eye(3, dtype=np.int64)
+        other = point_index.lookup(points + eye[a])
+        has = other >= 0
+        changes = np.zeros(len(points), dtype=bool)
+        changes[has] = inside[has] != inside[other[has]]
+        start = points[changes]
+        ring = [start - eye[b] - eye[c], start - eye[c], start, start - eye[b]]
+        verts = np.stack([cell_index.lookup(r) for r in ring], axis=1)  # (e, 4)
+        complete = np.all(verts >= 0, axis=1)
+        verts = verts[complete]
+        # Outward is towards the positive end: flip the quads whose start point is outside.
+        flip = ~inside[changes][complete]
+        verts[flip] = verts[flip][:, ::-1]
+        quads.append(verts)
+    return np.concatenate(quads, axis=0)
+
+
+def _split_quads(quads: np.ndarray, vertices: np.ndarray) -> np.ndarray:
+    """Triangles (2q, 3) from quads (q, 4), each cut along its shorter diagonal (better shaped)."""
+    d02 = np.linalg.norm(vertices[quads[:, 0]] - vertices[quads[:, 2]], axis=1)
+    d13 = np.linalg.norm(vertices[quads[:, 1]] - vertices[quads[:, 3]], axis=1)
+    short02 = (d02 <= d13)[:, None]
+    first = np.where(short02, quads[:, [0, 1, 2]], quads[:, [0, 1, 3]])
+    second = np.where(short02, quads[:, [0, 2, 3]], quads[:, [1, 2, 3]])
+    return np.concatenate([first, second], axis=0)
+
+
+def sparse_dual_marching_cubes(points, sdf, origin, voxel_size: float):
+    """Dual marching cubes over SDF samples at a sparse set of lattice points.
+
+    points (p, 3) int64 lattice coordinates (unique); sdf (p,) numpy or torch, the SDF there.
+    A cell takes part when all 8 of its corners are in `points`; the surface is open where the
+    sampled region ends. Returns vertices (n, 3) (float64 numpy, or a torch tensor of sdf's dtype
+    that carries gradients to `sdf`) and faces (m, 3) int64 (numpy, or a torch tensor for torch
+    input), counter-clockwise seen from outside.
+    """
+    points = np.asarray(points, dtype=np.int64).reshape(-1, 3)
+    values_np = _to_numpy(sdf).reshape(-1)
+    inside = values_np < 0
+    point_index = _LatticeIndex(points)
+    corner_rows = point_index.lookup(points[:, None, :] + CORNERS[None])  # (p, 8)
+    complete = np.all(corner_rows >= 0, axis=1)
+    corner_inside = inside[np.where(complete[:, None], corner_rows, 0)]
+    active = complete & corner_inside.any(axis=1) & ~corner_inside.all(axis=1)
+    cells, rows = points[active], corner_rows[active]
+    if len(cells) == 0:
+        return _empty_like(sdf)
+    vertices = _cell_vertices(sdf.reshape(-1)[_constant_like(sdf, rows)] if _is_torch(sdf)
+                              else values_np[rows].astype(np.float64), cells, origin, voxel_size)
+    quads = _quads(points, inside, point_index, _LatticeIndex(cells))
+    faces = _split_quads(quads, _to_numpy(vertices).astype(np.float64))
+    return vertices, _constant_like(sdf, faces)
+
+
+def _empty_like(sdf):
+    return (_constant_like(sdf, np.zeros((0, 3), dtype=np.float64)),
+            _constant_like(sdf, np.zeros((0, 3), dtype=np.int64)))
+
+
+def active_cells(inside: np.ndarray) -> np.ndarray:
+    """Lowest-corner coordinates (c, 3) of the cells of a dense boolean grid (R0, R1, R2) whose 8
+    corners are not all of one sign."""
+    shape = np.array(inside.shape) - 1
+    any_in = np.zeros(shape, dtype=bool)
+    all_in = np.ones(shape, dtype=bool)
+    for dx, dy, dz in CORNERS:
+        corner = inside[dx:dx + shape[0], dy:dy + shape[1], dz:dz + shape[2]]
+        any_in |= corner
+        all_in &= corner
+    return np.argwhere(any_in & ~all_in).astype(np.int64)
+
+
+def dual_marching_cubes(sdf, origin, voxel_size: float):
+    """Dual marching cubes over a dense SDF grid.
+
+    sdf (R0, R1, R2) numpy or torch, sample (i, j, k) at ``origin + voxel_size * (i, j, k)``.
+    Returns vertices (n, 3) and faces (m, 3) as `sparse_dual_marching_cubes` does; the surface is
+    closed when the SDF is positive on the grid's border.
+    """
+    values_np = _to_numpy(sdf)
+    cells = active_cells(values_np < 0)
+    if len(cells) == 0:
+        return _empty_like(sdf)
+    # Only the corners of active cells matter: every sign-changing edge lies on one.
+    flat = np.unique(np.ravel_multi_index((cells[:, None, :] + CORNERS[None]).reshape(-1, 3).T,
+                                          values_np.shape))
+    points = np.stack(np.unravel_index(flat, values_np.shape), axis=1).astype(np.int64)
+    values = sdf.reshape(-1)[_constant_like(sdf, flat)] if _is_torch(sdf) else values_np.reshape(-1)[flat]
+    return sparse_dual_marching_cubes(points, values, origin, voxel_size)
