@@ -1,0 +1,70 @@
+"""Benchmark of `enhance.combine_positions_normals` against the reference C++ implementation of
+Nehab et al. 2005 (PyPI `normal-position-combination`, imported here only).
+
+A bumpy sphere (icosphere, 40,962 vertices) gets noise along its normals; both implementations
+then pull it towards the clean mesh's vertex normals. Reported: the mean angle between the result's
+vertex normals and the clean ones (and the share within 5 degrees), the RMS distance to the clean
+vertices, and the CPU time (median of 5 runs, one thread). Run:
+`OMP_NUM_THREADS=1 python benchmarks/enhance.py`.
+"""
+
+import os
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")  # before numpy/scipy load their thread pools
+
+import time  # noqa: E402
+
+import numpy as np  # noqa: E402
+import trimesh  # noqa: E402
+
+from meshformer_core.enhance import combine_positions_normals  # noqa: E402
+from meshformer_core.mesh import vertex_normals  # noqa: E402
+
+
+def bumpy_sphere(subdivisions=6):
+    """Clean vertices (n, 3), faces (m, 3): a radius-0.5 sphere with smooth bumps of +-4%."""
+    sphere = trimesh.creation.icosphere(subdivisions=subdivisions)
+    d = sphere.vertices
+    bumps = 1.0 + 0.04 * np.sin(6 * d[:, 0]) * np.sin(7 * d[:, 1]) * np.sin(5 * d[:, 2] + 1.0) \
+        + 0.02 * np.sin(17 * d[:, 0] + 3 * d[:, 2])
+    return 0.5 * d * bumps[:, None], np.asarray(sphere.faces, dtype=np.int64)
+
+
+def angles_deg(a, b):
+    return np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", a, b), -1.0, 1.0)))
+
+
+def median_time(fn, repeats=5):
+    times, result = [], None
+    for _ in range(repeats):
+        start = time.process_time()
+        result = fn()
+        times.append(time.process_time() - start)
+    return float(np.median(times)), result
+
+
+def main():
+    from normal_position_combination import process_ndarray  # the yardstick, never a dependency
+
+    clean, faces = bumpy_sphere()
+    clean_normals = vertex_normals(clean, faces)
+    edge = np.linalg.norm(clean[faces[:, 0]] - clean[faces[:, 1]], axis=1).mean()
+    rng = np.random.default_rng(0)
+    noisy = clean + rng.normal(0.0, 0.5 * edge, (len(clean), 1)) * clean_normals
+    rows = [("noisy input", 0.0, noisy)]
+    for lam in (0.1, 0.3):
+        t, ours = median_time(lambda: combine_positions_normals(noisy, faces, clean_normals, lam=lam))
+        rows.append((f"ours lam={lam}", t, ours))
+        t, ref = median_time(lambda: process_ndarray(
+            noisy.astype(np.float32), faces, clean_normals.astype(np.float32), llambda=lam))
+        rows.append((f"reference lam={lam}", t, np.asarray(ref, dtype=np.float64)))
+    print(f"bumpy sphere: {len(clean)} vertices, {len(faces)} faces, noise sigma = 0.5 edge")
+    print(f"{'method':<22}{'mean angle':>11}{'<5 deg':>9}{'RMS dist/edge':>15}{'CPU s':>8}")
+    for name, seconds, v in rows:
+        ang = angles_deg(vertex_normals(v, faces), clean_normals)
+        rms = np.sqrt(np.mean(np.sum((v - clean) ** 2, axis=1))) / edge
+        print(f"{name:<22}{ang.mean():>10.2f}°{np.mean(ang < 5) * 100:>8.1f}%{rms:>15.3f}{seconds:>8.2f}")
+
+
+if __name__ == "__main__":
+    main()

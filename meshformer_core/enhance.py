@@ -1,0 +1,201 @@
+"""Stage 4: geometry enhancement, Nehab et al. 2005 ("Efficiently combining positions and normals
+for precise 3D geometry"), and the multi-view normal targets it aligns the mesh to.
+
+`combine_positions_normals` has one unknown per vertex, its displacement d_i along its current unit
+normal n_i (p_i' = p_i + d_i n_i), and minimises
+
+    lam * sum_i d_i^2  +  (1 - lam) * sum_(i,j) w_i (t_i . (p_j' - p_i'))^2
+
+where (i, j) runs over the edges of the faces around vertex i (each mesh edge once per endpoint),
+t_i is vertex i's target unit normal and w_i its confidence in [0, 1] (0 = no target: the vertex
+keeps only its position term). Both terms are lengths squared, so the balance does not depend on
+the mesh's scale. It is a linear least-squares problem in d, solved through its normal equations
+(symmetric positive definite: lam > 0 on the diagonal) by conjugate gradients; the normals n_i are
+recomputed between iterations.
+
+All arrays are world frame (Z up); faces counter-clockwise seen from outside.
+"""
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.sparse.linalg import cg
+
+from .mesh import vertex_normals
+
+
+def edge_index(faces: np.ndarray):
+    """Undirected edges of a triangle mesh: edges (e, 2) int64, each once, lower index first, and
+    inverse (m, 3) int64, the edge of each face's sides 01, 12, 20."""
+    sides = np.sort(np.asarray(faces, dtype=np.int64)[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
+    n = int(sides.max()) + 1 if len(sides) else 1
+    # 1-D keys sort far faster than rows.
+    keys, inverse = np.unique(sides[:, 0] * n + sides[:, 1], return_inverse=True)
+    return np.stack([keys // n, keys % n], axis=1), inverse.reshape(-1, 3)
+
+
+def unique_edges(faces: np.ndarray) -> np.ndarray:
+    """(e, 2) int64 undirected edges of a triangle mesh, each once, lower index first."""
+    return edge_index(faces)[0]
+
+
+def _normal_system(vertices, normals, edges, targets, weights, lam):
+    """Sparse matrix A (2e + n, n) and right-hand side b (2e + n,) of the least-squares problem
+    min |A d - b|^2 of one iteration (see the module docstring)."""
+    n = len(vertices)
+    i, j = edges[:, 0], edges[:, 1]
+    delta = vertices[j] - vertices[i]  # (e, 3)
+    rows, cols, vals, rhs = [], [], [], []
+    # One residual per edge and endpoint k in {i, j}: t_k . (p_j - p_i + d_j n_j - d_i n_i).
+    for block, k in enumerate((i, j)):
+        scale = np.sqrt((1.0 - lam) * weights[k])
+        t = targets[k]
+        r = block * len(edges) + np.arange(len(edges))
+        rows += [r, r]
+        cols += [j, i]
+        vals += [scale * np.einsum("ij,ij->i", t, normals[j]),
+                 -scale * np.einsum("ij,ij->i", t, normals[i])]
+        rhs.append(-scale * np.einsum("ij,ij->i", t, delta))
+    r = 2 * len(edges) + np.arange(n)
+    rows.append(r)
+    cols.append(np.arange(n))
+    vals.append(np.full(n, np.sqrt(lam)))
+    rhs.append(np.zeros(n))
+    a = sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+                      shape=(2 * len(edges) + n, n))
+    return a, np.concatenate(rhs)
+
+
+def _solve_spd(matrix, rhs, tol=1e-6):
+    """Solve the SPD system by Jacobi-preconditioned conjugate gradients (the matrix is a
+    well-conditioned shifted Laplacian: tens of iterations, far cheaper than a factorisation)."""
+    inv_diag = 1.0 / matrix.diagonal()
+    precond = sp.diags(inv_diag)
+    # Without convergence in maxiter the last iterate is still a good descent: keep it.
+    x, _ = cg(matrix, rhs, rtol=tol, atol=0.0, maxiter=2000, M=precond)
+    return x
+
+
+def _move_directions(normals, targets, weights):
+    """(n, 3) unit directions the vertices move along: the target normal blended with the
+    current one by confidence. Moving along the target rather than the (noisy) current normal
+    keeps vertices from sliding sideways across the surface."""
+    blend = weights[:, None] * targets + (1.0 - weights[:, None]) * normals
+    length = np.linalg.norm(blend, axis=1, keepdims=True)
+    return np.where(length > 1e-6, blend / np.maximum(length, 1e-12), normals)
+
+
+def combine_positions_normals(vertices, faces, target_normals, weights=None, lam=0.1,
+                              iterations=3):
+    """Move the vertices along their normals so that the mesh's tangents become orthogonal to the
+    target normals, while staying near their positions.
+
+    vertices (n, 3), faces (m, 3) int64, target_normals (n, 3) unit (any length is normalised;
+    zero rows count as no target), weights (n,) in [0, 1] or None (all 1), lam in (0, 1] the
+    weight of the position term. Returns the new vertices (n, 3) float64.
+    """
+    if not 0.0 < lam <= 1.0:
+        raise ValueError(f"lam must be in (0, 1], got {lam}")
+    v = np.array(vertices, dtype=np.float64)
+    faces = np.asarray(faces, dtype=np.int64)
+    targets = np.asarray(target_normals, dtype=np.float64)
+    length = np.linalg.norm(targets, axis=1, keepdims=True)
+    targets = targets / np.maximum(length, 1e-12)
+    w = np.ones(len(v)) if weights is None else np.clip(np.asarray(weights, np.float64), 0, 1)
+    w = np.where(length[:, 0] > 1e-12, w, 0.0)
+    edges = unique_edges(faces)
+    for _ in range(iterations):
+        directions = _move_directions(vertex_normals(v, faces), targets, w)
+        a, b = _normal_system(v, directions, edges, targets, w, lam)
+        d = _solve_spd((a.T @ a).tocsr(), a.T @ b)
+        v = v + d[:, None] * directions
+    return v
+
+
+def subdivide(vertices, faces, times=1):
+    """Midpoint subdivision: each triangle into 4, `times` times (positions unchanged in shape).
+
+    vertices (n, 3), faces (m, 3) -> (n', 3) float64, (4^times m, 3) int64; the original vertices
+    keep their indices, orientation is preserved.
+    """
+    v = np.asarray(vertices, dtype=np.float64)
+    f = np.asarray(faces, dtype=np.int64)
+    for _ in range(times):
+        edges, inverse = edge_index(f)
+        mid = len(v) + inverse  # (m, 3): midpoints of sides 01, 12, 20
+        v = np.concatenate([v, v[edges].mean(axis=1)], axis=0)
+        a, b, c = f[:, 0], f[:, 1], f[:, 2]
+        ab, bc, ca = mid[:, 0], mid[:, 1], mid[:, 2]
+        f = np.concatenate([np.stack(t, axis=1) for t in
+                            ((a, ab, ca), (ab, b, bc), (ca, bc, c), (ab, bc, ca))], axis=0)
+    return v, f
+
+
+def sample_image(image, mask, xy):
+    """Bilinear sampling of an image at sub-pixel positions, over masked pixels only.
+
+    image (h, w, k), mask (h, w) bool, xy (n, 2) image coordinates (pixel centres at half
+    integers, x right, y down). Returns values (n, k) float64 (the mask-weighted bilinear mean,
+    zeros where no masked pixel contributes) and coverage (n,) in [0, 1], the bilinear weight of
+    masked pixels.
+    """
+    h, w = mask.shape
+    u, v = xy[:, 0] - 0.5, xy[:, 1] - 0.5
+    u0, v0 = np.floor(u).astype(np.int64), np.floor(v).astype(np.int64)
+    fu, fv = u - u0, v - v0
+    values = np.zeros((len(xy), image.shape[-1]))
+    coverage = np.zeros(len(xy))
+    for du, dv, wt in ((0, 0, (1 - fu) * (1 - fv)), (1, 0, fu * (1 - fv)),
+                       (0, 1, (1 - fu) * fv), (1, 1, fu * fv)):
+        cu, cv = u0 + du, v0 + dv
+        inside = (cu >= 0) & (cu < w) & (cv >= 0) & (cv < h)
+        cu, cv = np.clip(cu, 0, w - 1), np.clip(cv, 0, h - 1)
+        wt = np.where(inside & mask[cv, cu], wt, 0.0)
+        values += wt[:, None] * image[cv, cu]
+        coverage += wt
+    return values / np.maximum(coverage, 1e-12)[:, None], coverage
+
+
+def _visible(depth_buffer, xy, depth, tolerance):
+    """(n,) bool: a vertex is visible when its depth is not behind the z-buffer at its pixel by more than `tolerance` (metres)."""
+    h, w = depth_buffer.shape
+    col = np.clip(np.floor(xy[:, 0]).astype(np.int64), 0, w - 1)
+    row = np.clip(np.floor(xy[:, 1]).astype(np.int64), 0, h - 1)
+    on_screen = (xy[:, 0] >= 0) & (xy[:, 0] < w) & (xy[:, 1] >= 0) & (xy[:, 1] < h) & (depth > 0)
+    return on_screen & (depth <= depth_buffer[row, col] + tolerance)
+
+
+def gather_target_normals(vertices, faces, views, tolerance=None):
+    """Per-vertex target normals from the views' normal maps.
+
+    vertices (n, 3), faces (m, 3), views a ViewSet (world-space unit normal maps). A vertex
+    takes a view's normal where it is visible there (its depth matches the z-buffer within
+    `tolerance`, by default 1.5 mean edge lengths) and faces the camera; the views' bilinearly
+    sampled normals are averaged with weight cos(angle between the vertex normal and the direction
+    to the camera). Returns normals (n, 3) unit (zeros where no view sees the vertex) and weights
+    (n,) in [0, 1], the largest of those cosines (0 = unseen).
+    """
+    from .cameras import project
+    from .render import rasterize
+
+    vertices = np.asarray(vertices, dtype=np.float64)
+    faces = np.asarray(faces, dtype=np.int64)
+    normals = vertex_normals(vertices, faces)
+    if tolerance is None:
+        edges = unique_edges(faces)
+        tolerance = 1.5 * np.linalg.norm(vertices[edges[:, 0]] - vertices[edges[:, 1]], axis=1).mean()
+    total = np.zeros_like(vertices)
+    best = np.zeros(len(vertices))
+    for k in np.flatnonzero(views.has_normal):
+        raster = rasterize(vertices, faces, views.c2w[k], views.fov_x, views.w, views.h)
+        xy, depth = project(vertices, views.c2w[k], views.fov_x, views.w, views.h)
+        to_camera = views.c2w[k][:3, 3] - vertices
+        to_camera /= np.linalg.norm(to_camera, axis=1, keepdims=True)
+        cosine = np.einsum("ij,ij->i", normals, to_camera)
+        sampled, coverage = sample_image(views.normal[k], views.mask[k], xy)
+        seen = _visible(raster.depth, xy, depth, tolerance) & (cosine > 0) \
+            & (coverage > 0.5)
+        weight = np.where(seen, cosine, 0.0)
+        total += weight[:, None] * sampled
+        best = np.maximum(best, weight)
+    length = np.linalg.norm(total, axis=1, keepdims=True)
+    return np.where(length > 1e-12, total / np.maximum(length, 1e-12), 0.0), best

@@ -1,0 +1,379 @@
+"""Stage 2 of the `fit` engine: the sparse fine grid and the fields fitted on it, and
+`fit_geometry`, the engine's geometry end to end (coarse -> fine -> extract -> enhance).
+
+Method (measurements in docs/decisions.md, "Fit engine"). The near-surface voxels of the visual hull
+are subdivided into a sparse fine grid whose lattice points carry the SDF. The SDF is fitted to the
+views in rounds; each round
+  1. renders the current surface's depth in every view (the hull's in the first round),
+  2. integrates each view's normal map into a depth map: a least-squares fit of log-depth whose
+     differences between neighbouring pixels are those of the plane of their mean normal (exact
+     for planes under perspective), softly anchored to the rendered depth, with neighbour pairs at
+     grazing normals or depth jumps of the anchor down-weighted (they straddle occluding contours),
+  3. fuses the depth maps into the lattice as a truncated SDF (weighted by the viewing cosine);
+     points no view observes keep the hull's SDF, and the result is intersected with the hull, so
+     that everything outside a mask is carved.
+Then dual marching cubes extract the surface, Taubin smoothing removes the voxel ripples, and the
+Nehab enhancement (enhance.py) pulls the mesh onto the views' normals where they see it. Unseen
+regions (the poles of the standard six views) keep the hull's smooth closure.
+
+Frames: world (Z up); depth is -Z camera (cameras.py); lattice point (i, j, k) of the fine grid is at
+``grid.origin + grid.voxel_size * (i, j, k)`` (coarse.py's convention).
+"""
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+from scipy import ndimage
+from scipy.sparse.linalg import cg
+
+from .cameras import focal_length, project
+from .coarse import Grid, grid_for_views, silhouette_distance, silhouette_sdf, visual_hull
+from .enhance import combine_positions_normals, gather_target_normals, unique_edges
+from .errors import InputError
+from .extract import CORNERS, sparse_dual_marching_cubes
+from .render import rasterize
+
+# coarse: resolution of the occupancy grid; factor: fine voxels per coarse voxel and axis;
+# band: coarse voxels of the hull's inside kept near its surface; rounds: fitting rounds;
+# smooth: Taubin iterations; enhance_iterations: Nehab iterations.
+PRESETS = {
+    "fast": dict(coarse=48, factor=2, band=4, rounds=2, smooth=6, enhance_iterations=1),
+    "default": dict(coarse=64, factor=2, band=5, rounds=3, smooth=6, enhance_iterations=2),
+    "high": dict(coarse=64, factor=3, band=5, rounds=4, smooth=8, enhance_iterations=2),
+}
+TRUNCATION_VOXELS = 3.0   # half-width of the truncated SDF band, in fine voxels
+HULL_PRIOR_WEIGHT = 0.05  # weight of the hull's SDF beside the views' (cosine-weighted) depths
+ANCHOR_FIRST = 2e-3       # anchor weight per pixel to the hull depth (loose: the hull is wrong)
+ANCHOR_LATER = 2e-2       # ... to the fused surface of the previous round
+GRAZING = 0.25            # |cos| between ray and normal below which a pixel pair loses weight
+DEPTH_JUMP = 0.02         # log-depth step of the anchor between neighbours that marks a contour
+MIN_COMPONENT = 0.02      # connected components under this share of the faces are floaters
+
+
+@dataclass
+class SparseGrid:
+    """The fine voxels near the hull's surface: coords (k, 3) int64 fine voxel indices, grid the
+    fine Grid (same origin as the coarse one, voxel_size / factor), factor the subdivision."""
+
+    coords: np.ndarray
+    grid: Grid
+    factor: int
+
+    def lattice(self) -> np.ndarray:
+        """(p, 3) int64 unique lattice points: the corners of the fine voxels."""
+        size = self.grid.resolution + 1
+        corners = (self.coords[:, None, :] + CORNERS[None]).reshape(-1, 3)
+        flat = np.unique(np.ravel_multi_index(corners.T, (size,) * 3))
+        return np.stack(np.unravel_index(flat, (size,) * 3), axis=1).astype(np.int64)
+
+    def world(self, points: np.ndarray) -> np.ndarray:
+        """World positions (p, 3) of lattice points (p, 3)."""
+        return self.grid.origin + self.grid.voxel_size * points
+
+
+@dataclass
+class Fields:
+    """The fitted fields at the lattice points (p, 3) int64 of a sparse grid: sdf (p,) float64
+    metres (negative inside), hull_sdf (p,) the visual hull's (the prior it started from), colour (p, 3) float32 sRGB [0, 1] and normal (p, 3) float32 unit
+    world (both zero where no view sees the point near the surface)."""
+
+    points: np.ndarray
+    sdf: np.ndarray
+    hull_sdf: np.ndarray
+    colour: np.ndarray
+    normal: np.ndarray
+    sparse: SparseGrid
+
+
+def subdivide(occupancy: np.ndarray, grid: Grid, factor: int = 2, band: int = 5) -> SparseGrid:
+    """The sparse fine grid: the occupied coarse voxels within `band` voxels (Chebyshev) of a free
+    one, and the free voxels touching an occupied one, each cut into factor^3 fine voxels."""
+    cube = np.ones((3, 3, 3), dtype=bool)
+    free = ~occupancy
+    near_inside = occupancy & ndimage.binary_dilation(free, cube, iterations=band, border_value=1)
+    near_outside = free & ndimage.binary_dilation(occupancy, cube)
+    coarse = np.argwhere(near_inside | near_outside)
+    offsets = np.stack(np.meshgrid(*[np.arange(factor)] * 3, indexing="ij"), -1).reshape(-1, 3)
+    coords = (coarse[:, None, :] * factor + offsets[None]).reshape(-1, 3).astype(np.int64)
+    fine = Grid(np.asarray(grid.origin, dtype=np.float64), grid.voxel_size / factor,
+                grid.resolution * factor)
+    return SparseGrid(coords, fine, factor)
+
+
+def _deep_inside(points: np.ndarray, occupancy: np.ndarray, sparse: SparseGrid) -> np.ndarray:
+    """(p,) bool: lattice points on the inner border of the band, i.e. corners of an occupied
+    coarse voxel that the band left out. They must stay inside, or the surface would open there."""
+    selected = np.zeros_like(occupancy)
+    selected[tuple(np.unique(sparse.coords // sparse.factor, axis=0).T)] = True
+    interior = occupancy & ~selected
+    cells = (points[:, None, :] - CORNERS[None]) // sparse.factor  # the 8 voxels around a point
+    cells = np.clip(cells, 0, occupancy.shape[0] - 1)
+    return interior[cells[..., 0], cells[..., 1], cells[..., 2]].any(axis=1)
+
+
+# --- normal integration ------------------------------------------------------------------------
+
+def camera_rays(fov_x: float, w: int, h: int) -> np.ndarray:
+    """(h, w, 3) camera-space rays r with r_z = -1 through the pixel centres (P = depth * r)."""
+    f = focal_length(fov_x, w)
+    x = (np.arange(w) + 0.5 - w / 2.0) / f
+    y = (h / 2.0 - (np.arange(h) + 0.5)) / f
+    return np.stack(np.broadcast_arrays(x[None, :], y[:, None], -np.ones((h, w))), axis=-1)
+
+
+def _pairs(mask: np.ndarray):
+    """Neighbouring mask pixel pairs as flat pixel indices (a (q,), b (q,)): right and down."""
+    h, w = mask.shape
+    flat = np.arange(h * w).reshape(h, w)
+    right = mask[:, :-1] & mask[:, 1:]
+    down = mask[:-1] & mask[1:]
+    a = np.concatenate([flat[:, :-1][right], flat[:-1][down]])
+    b = np.concatenate([flat[:, 1:][right], flat[1:][down]])
+    return a, b
+
+
+def _pair_equations(normals, rays, anchor_log, a, b):
+    """Log-depth steps (q,) from pixel a to pixel b and their weights (q,).
+
+    normals, rays (h*w, 3) camera space, anchor_log (h*w,) log anchor depth (nan = none).
+    On a plane of normal n, depth * (n . r) is constant, so log z_b - log z_a = log(n.r_a / n.r_b),
+    taken with the pair's mean normal.
+    """
+    mean = normals[a] + normals[b]
+    mean /= np.maximum(np.linalg.norm(mean, axis=1, keepdims=True), 1e-12)
+    ca, cb = np.einsum("ij,ij->i", mean, rays[a]), np.einsum("ij,ij->i", mean, rays[b])
+    facing = (ca < -1e-6) & (cb < -1e-6)
+    step = np.where(facing, np.log(np.abs(ca) + 1e-12) - np.log(np.abs(cb) + 1e-12), 0.0)
+    unit = np.linalg.norm(rays, axis=1)
+    cos = np.minimum(-np.einsum("ij,ij->i", normals[a], rays[a]) / unit[a],
+                     -np.einsum("ij,ij->i", normals[b], rays[b]) / unit[b])
+    weight = np.where(facing, np.clip(cos / GRAZING, 0.0, 1.0) ** 2, 0.0)
+    jump = np.abs(anchor_log[b] - anchor_log[a])
+    weight = np.where(np.nan_to_num(jump, nan=0.0) > DEPTH_JUMP, 0.01 * weight, weight)
+    return step, weight
+
+
+def _fill_anchor(anchor: np.ndarray, mask: np.ndarray):
+    """Log anchor depth (h, w) on the mask, where the anchor misses taken from the nearest anchored
+    pixel, and the per-pixel anchor confidence (h, w): 1 anchored, 0.01 filled in."""
+    valid = np.isfinite(anchor) & mask
+    if not valid.any():
+        raise InputError("no part of the surface estimate falls inside a mask",
+                         "check that the cameras match the images")
+    logs = np.where(valid, np.log(np.where(valid, anchor, 1.0)), 0.0)
+    nearest = ndimage.distance_transform_edt(~valid, return_distances=False, return_indices=True)
+    return logs[tuple(nearest)], np.where(valid, 1.0, 0.01)
+
+
+def integrate_normals(normals_cam, mask, anchor, fov_x, anchor_weight):
+    """A view's depth map from its normal map.
+
+    normals_cam (h, w, 3) unit camera-space normals, mask (h, w) bool, anchor (h, w) depth of the
+    current surface estimate (inf where it misses), anchor_weight the per-pixel weight of the
+    anchor relative to one neighbour equation. Returns depth (h, w) float64 (inf off the mask) and
+    confidence (h, w) in [0, 1], the cosine between the normal and the ray.
+    """
+    h, w = mask.shape
+    rays = camera_rays(fov_x, w, h).reshape(-1, 3)
+    normals = normals_cam.reshape(-1, 3).astype(np.float64)
+    anchor_log, anchor_conf = _fill_anchor(anchor, mask)
+    anchor_log = anchor_log.reshape(-1)
+    index = np.full(h * w, -1)
+    pixels = np.flatnonzero(mask)
+    index[pixels] = np.arange(len(pixels))
+    a, b = _pairs(mask)
+    step, weight = _pair_equations(normals, rays, np.where(mask.reshape(-1), anchor_log, np.nan), a, b)
+    n = len(pixels)
+    diff = sp.csr_matrix((np.concatenate([-np.ones(len(a)), np.ones(len(a))]),
+                          (np.concatenate([np.arange(len(a))] * 2),
+                           np.concatenate([index[a], index[b]]))), shape=(len(a), n))
+    mu = anchor_weight * anchor_conf.reshape(-1)[pixels]
+    lhs = (diff.T @ sp.diags(weight) @ diff + sp.diags(mu)).tocsr()
+    rhs = diff.T @ (weight * step) + mu * anchor_log[pixels]
+    x, _ = cg(lhs, rhs, x0=anchor_log[pixels], rtol=1e-7, maxiter=1500,
+              M=sp.diags(1.0 / lhs.diagonal()))
+    depth = np.full(h * w, np.inf)
+    depth[pixels] = np.exp(x)
+    cos = np.clip(-np.einsum("ij,ij->i", normals, rays) / np.linalg.norm(rays, axis=1), 0, 1)
+    return depth.reshape(h, w), np.where(mask.reshape(-1), cos, 0.0).reshape(h, w)
+
+
+def view_depths(views, vertices, faces, anchor_weight):
+    """Depth maps (n, h, w) and confidences (n, h, w) of all views with normal maps, anchored to
+    the mesh (vertices, faces); views without normals get the mesh's own depth at confidence 0.2."""
+    depths = np.full((views.n, views.h, views.w), np.inf)
+    conf = np.zeros((views.n, views.h, views.w))
+    for k in range(views.n):
+        anchor = rasterize(vertices, faces, views.c2w[k], views.fov_x, views.w, views.h).depth
+        anchor = anchor.astype(np.float64)
+        if views.has_normal[k]:
+            normals_cam = views.normal[k] @ views.c2w[k][:3, :3]
+            depths[k], conf[k] = integrate_normals(normals_cam, views.mask[k], anchor,
+                                                   views.fov_x, anchor_weight)
+        else:
+            hit = np.isfinite(anchor) & views.mask[k]
+            depths[k][hit], conf[k][hit] = anchor[hit], 0.2
+    return depths, conf
+
+
+# --- fusion ------------------------------------------------------------------------------------
+
+def fuse(views, world_points, depths, conf, hull_sdf, truncation, colours=False):
+    """Truncated SDF (p,) of the depth maps at world points (p, 3), negative inside.
+
+    Per view, a point in the mask whose depth is within `truncation` behind the map's, or anywhere
+    in front, observes the clipped difference (map - point depth) with the pixel's confidence.
+    The hull's SDF joins with HULL_PRIOR_WEIGHT (it alone decides where no view observes), and
+    the result is intersected with the hull (max), which carves everything outside the masks.
+    With colours=True also returns the colour (p, 3) and normal (p, 3) fields (weighted means of
+    the views at points within the truncation band, zeros elsewhere).
+    """
+    total = HULL_PRIOR_WEIGHT * np.clip(hull_sdf, -truncation, truncation)
+    weight = np.full(len(world_points), HULL_PRIOR_WEIGHT)
+    colour, normal, near_weight = (np.zeros((len(world_points), 3)), np.zeros((len(world_points), 3)),
+                                   np.zeros(len(world_points)))
+    for k in range(views.n):
+        xy, d = project(world_points, views.c2w[k], views.fov_x, views.w, views.h)
+        col = np.floor(xy[:, 0]).astype(np.int64)
+        row = np.floor(xy[:, 1]).astype(np.int64)
+        inside = (col >= 0) & (col < views.w) & (row >= 0) & (row < views.h) & (d > 0)
+        col, row = np.clip(col, 0, views.w - 1), np.clip(row, 0, views.h - 1)
+        observed = depths[k][row, col]
+        sd = observed - d
+        use = inside & np.isfinite(observed) & (sd > -truncation)
+        w = np.where(use, conf[k][row, col], 0.0)
+        total += w * np.clip(np.where(use, sd, 0.0), -truncation, truncation)
+        weight += w
+        if colours:
+            near = w * (np.abs(np.where(use, sd, np.inf)) < truncation)
+            colour += near[:, None] * views.rgb[k][row, col]
+            normal += near[:, None] * views.normal[k][row, col]
+            near_weight += near
+    sdf = np.maximum(total / weight, hull_sdf)
+    if not colours:
+        return sdf
+    colour = colour / np.maximum(near_weight, 1e-12)[:, None]
+    normal = normal / np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-12)
+    return sdf, colour.astype(np.float32), normal.astype(np.float32)
+
+
+# --- mesh clean-up -----------------------------------------------------------------------------
+
+def drop_small_components(vertices, faces, min_share=MIN_COMPONENT):
+    """Remove connected components with fewer than `min_share` of the faces (floaters) and the
+    vertices no face uses. Returns vertices (n', 3), faces (m', 3)."""
+    n = len(vertices)
+    edges = unique_edges(faces)
+    graph = sp.coo_matrix((np.ones(len(edges)), (edges[:, 0], edges[:, 1])), shape=(n, n))
+    _, labels = sp.csgraph.connected_components(graph, directed=False)
+    face_label = labels[faces[:, 0]]
+    counts = np.bincount(face_label)
+    faces = faces[counts[face_label] >= min_share * len(faces)]
+    used = np.unique(faces)
+    remap = np.full(n, -1)
+    remap[used] = np.arange(len(used))
+    return vertices[used], remap[faces]
+
+
+def taubin_smooth(vertices, faces, iterations, lam=0.5, mu=-0.53):
+    """Taubin's lambda|mu smoothing (uniform Laplacian): removes the voxel-scale ripples of marching
+    cubes without shrinking the shape. Returns vertices (n, 3)."""
+    n = len(vertices)
+    edges = unique_edges(faces)
+    adj = sp.coo_matrix((np.ones(2 * len(edges)), (edges.ravel(), edges[:, ::-1].ravel())),
+                        shape=(n, n)).tocsr()
+    inv_degree = 1.0 / np.maximum(np.asarray(adj.sum(axis=1)).ravel(), 1)
+    v = np.array(vertices, dtype=np.float64)
+    for _ in range(iterations):
+        for factor in (lam, mu):
+            v = v + factor * (inv_degree[:, None] * (adj @ v) - v)
+    return v
+
+
+# --- the engine --------------------------------------------------------------------------------
+
+def _preset(preset: str) -> dict:
+    if preset not in PRESETS:
+        raise InputError(f"unknown preset {preset!r}", f"use one of {', '.join(PRESETS)}")
+    return PRESETS[preset]
+
+
+def _extract(points, sdf, sparse: SparseGrid):
+    vertices, faces = sparse_dual_marching_cubes(points, sdf, sparse.grid.origin, sparse.grid.voxel_size)
+    if len(faces) == 0:
+        raise InputError("the fitted surface is empty", "check the masks and the cameras")
+    return drop_small_components(vertices, faces)
+
+
+def fit_fields(views, coarse, sparse: SparseGrid, preset="default", progress=None,
+               distances=None) -> Fields:
+    """Fit the SDF (and colour and normal fields) on the sparse grid's lattice to the views.
+
+    coarse (R, R, R) bool is the coarse occupancy the sparse grid came from; progress(fraction,
+    message) is called after each round. See the module docstring for the method.
+    """
+    settings = _preset(preset)
+    points = sparse.lattice()
+    world = sparse.world(points)
+    hull_sdf = silhouette_sdf(views, world, distances)
+    keep_inside = _deep_inside(points, coarse, sparse)
+    hull_sdf[keep_inside] = np.minimum(hull_sdf[keep_inside], -0.5 * sparse.grid.voxel_size)
+    truncation = TRUNCATION_VOXELS * sparse.grid.voxel_size
+    sdf = hull_sdf
+    for r in range(settings["rounds"]):
+        vertices, faces = _extract(points, sdf, sparse)
+        depths, conf = view_depths(views, vertices, faces, ANCHOR_FIRST if r == 0 else ANCHOR_LATER)
+        last = r == settings["rounds"] - 1
+        fused = fuse(views, world, depths, conf, hull_sdf, truncation, colours=last)
+        sdf = fused[0] if last else fused
+        if progress:
+            progress((r + 1) / settings["rounds"], f"round {r + 1} of {settings['rounds']}")
+    _, colour, normal = fused
+    return Fields(points, sdf, hull_sdf, colour, normal, sparse)
+
+
+def fit_geometry(views, preset="default", progress=None, enhance_strength=0.9) -> dict:
+    """The `fit` engine's geometry: views (ViewSet) -> dict(vertices (n, 3), faces (m, 3) int64,
+    hull_vertices, hull_faces (the visual hull's surface, for comparison), fields (Fields),
+    timings {stage: seconds}). progress(stage, fraction, message) gets the stages "coarse",
+    "fine", "extract", "enhance"; enhance_strength in [0, 1] is 1 - the Nehab position weight
+    (0 skips the enhancement). Raises InputError on inconsistent input (empty hull, bad preset).
+    """
+    settings = _preset(preset)
+    report = progress or (lambda stage, fraction, message="": None)
+    timings = {}
+    start = time.perf_counter()
+    report("coarse", 0.0, "visual hull")
+    distances = np.stack([silhouette_distance(m) for m in views.mask])
+    grid = grid_for_views(views, settings["coarse"], distances)
+    occupancy = visual_hull(views, grid, distances)
+    sparse = subdivide(occupancy, grid, settings["factor"], settings["band"])
+    timings["coarse"] = time.perf_counter() - start
+
+    start = time.perf_counter()
+    report("fine", 0.0, f"{len(sparse.coords)} fine voxels")
+    fields = fit_fields(views, occupancy, sparse, preset,
+                        lambda f, message: report("fine", f, message), distances)
+    timings["fine"] = time.perf_counter() - start
+
+    start = time.perf_counter()
+    report("extract", 0.0, "dual marching cubes")
+    hull_vertices, hull_faces = _extract(fields.points, fields.hull_sdf, sparse)
+    vertices, faces = _extract(fields.points, fields.sdf, sparse)
+    vertices = taubin_smooth(vertices, faces, settings["smooth"])
+    timings["extract"] = time.perf_counter() - start
+
+    start = time.perf_counter()
+    if enhance_strength > 0 and views.has_normal.any():
+        report("enhance", 0.0, "normal targets")
+        targets, weights = gather_target_normals(vertices, faces, views)
+        report("enhance", 0.5, "Nehab et al. 2005")
+        vertices = combine_positions_normals(vertices, faces, targets, weights,
+                                             lam=max(1.0 - enhance_strength, 1e-3),
+                                             iterations=settings["enhance_iterations"])
+    report("enhance", 1.0, f"{len(vertices)} vertices")
+    timings["enhance"] = time.perf_counter() - start
+    return dict(vertices=vertices, faces=faces, hull_vertices=hull_vertices, hull_faces=hull_faces,
+                fields=fields, timings=timings)

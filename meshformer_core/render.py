@@ -1,0 +1,297 @@
+"""A z-buffer rasteriser in numpy (no Blender), and the renders built on it.
+
+Conventions are those of `cameras`: camera-to-world (4, 4) matrices, camera looking down -Z,
+pixel (i, j) sampled at its centre (j + 0.5, i + 0.5), depth = -Z camera.
+
+The rasteriser is exact at pixel centres: every row of every triangle's screen bounding box
+becomes a scanline span of the columns the triangle may cover, the spans' pixels are enumerated
+in chunks of bounded size (one huge triangle is as safe as many small ones), each candidate pixel
+is tested against the triangle's edge functions and the nearest candidate per pixel wins through
+one scatter-min over a packed int64 key (float32 depth bits above, face index below). Barycentrics are then recomputed for the
+winners only, perspective-correct. Triangles with a vertex closer than `NEAR` to the camera plane
+(behind the camera or grazing it) are dropped rather than clipped: the cameras of a view set sit
+outside the object.
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from .cameras import focal_length, world_to_camera
+from .mesh import Mesh, face_normals
+from .views import ViewSet
+
+NEAR = 1e-4  # metres: nearer vertices drop their triangle
+CHUNK = 1 << 21  # candidate pixels per batch: bounds memory to ~100 MB whatever the triangles
+# Pixel centres exactly on a shared edge must not fall through both triangles through round-off:
+# edges are widened by this (barycentric units); the z-buffer then picks one of the two.
+EDGE_EPS = 1e-9
+GREY = 0.7  # base colour of a mesh with neither texture nor vertex colours
+_NO_KEY = np.iinfo(np.int64).max
+
+
+@dataclass
+class Raster:
+    """Per-pixel visibility of one render.
+
+    face_id (h, w) int64, -1 = background; bary (h, w, 3) float32 perspective-correct
+    barycentrics of the face's vertices (zeros on background); depth (h, w) float32 = -Z camera
+    (inf on background).
+    """
+
+    face_id: np.ndarray
+    bary: np.ndarray
+    depth: np.ndarray
+
+
+def _screen_triangles(vertices, faces, c2w, fov_x, w, h):
+    """Project the faces to the screen.
+
+    Returns keep (m',) int64 indices of the faces that survive (in front of NEAR, non-degenerate
+    on screen), xy (m', 3, 2) float64 screen coordinates, inv_z (m', 3) float64 = 1 / depth.
+    """
+    cam = world_to_camera(vertices, c2w)
+    depth = -cam[:, 2]
+    f = focal_length(fov_x, w)
+    front = np.all(depth[faces] > NEAR, axis=1)
+    keep = np.flatnonzero(front)
+    tri = faces[keep]
+    z = depth[tri]
+    xy = np.stack([w / 2.0 + f * cam[tri, 0] / z, h / 2.0 - f * cam[tri, 1] / z], axis=-1)
+    e1, e2 = xy[:, 1] - xy[:, 0], xy[:, 2] - xy[:, 0]
+    area = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]
+    good = np.abs(area) > 1e-12
+    return keep[good], xy[good], 1.0 / z[good]
+
+
+def _pixel_boxes(xy, w, h):
+    """Inclusive pixel index ranges (m, 2) int64 of the columns and rows whose centres the
+    triangles' bounding boxes contain (empty ranges have hi < lo)."""
+    lo = np.ceil(xy.min(axis=1) - 0.5)
+    hi = np.floor(xy.max(axis=1) - 0.5)
+    lo = np.maximum(lo, 0).astype(np.int64)
+    hi = np.minimum(hi, [w - 1, h - 1]).astype(np.int64)
+    return lo, hi
+
+
+def _edge_coefficients(xy):
+    """Affine maps from pixel coordinates to screen-space barycentrics.
+
+    xy (m, 3, 2) -> coef (m, 3, 3) float64 with b_k = coef[:, k, 0] x + coef[:, k, 1] y +
+    coef[:, k, 2]: the edge function of the edge opposite vertex k over twice the area, so that
+    b sums to 1 and b_k = 1 at vertex k.
+    """
+    pi, pj = np.roll(xy, -1, axis=1), np.roll(xy, -2, axis=1)  # the two other vertices of k
+    e = pj - pi
+    area2 = (e[:, 0, 0] * (xy[:, 0, 1] - pi[:, 0, 1]) - e[:, 0, 1] * (xy[:, 0, 0] - pi[:, 0, 0]))
+    # b_k = (e_x (y - y_i) - e_y (x - x_i)) / area2
+    coef = np.stack([-e[..., 1], e[..., 0], e[..., 1] * pi[..., 0] - e[..., 0] * pi[..., 1]],
+                    axis=2)
+    return coef / area2[:, None, None]
+
+
+def _spans(lo, hi, coef, inv_z):
+    """Scanline spans of the triangles: for every pixel row of every bounding box, the columns
+    whose centres may lie inside the triangle.
+
+    Each barycentric is affine in x along a row, b_k = A_k x + D_k, and so is the inverse depth
+    (perspective), so a span carries everything its pixels need. Returns row (s,) int64,
+    first column (s,) int64, count (s,) int64 (> 0) and table (s, 8) float64 =
+    (A_0, A_1, A_2, A_z, D_0, D_1, D_2, D_z); the column range is widened by up to one pixel on
+    each side so that round-off never loses a pixel (the exact test comes later).
+    """
+    heights = hi[:, 1] - lo[:, 1] + 1
+    face = np.repeat(np.arange(len(heights)), heights)
+    first = np.cumsum(heights) - heights
+    row = lo[face, 1] + np.arange(len(face)) - first[face]
+    y = row + 0.5
+    a = coef[face, :, 0]
+    d = coef[face, :, 1] * y[:, None] + coef[face, :, 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        bound = -d / a
+    left = np.where(a > 0, bound, -np.inf).max(axis=1)
+    right = np.where(a < 0, bound, np.inf).min(axis=1)
+    right = np.where(np.any((a == 0) & (d < -EDGE_EPS), axis=1), -np.inf, right)
+    c0 = np.clip(np.floor(left - 0.5), lo[face, 0], hi[face, 0] + 1).astype(np.int64)
+    c1 = np.clip(np.ceil(right - 0.5), lo[face, 0] - 1, hi[face, 0]).astype(np.int64)
+    count = c1 - c0 + 1
+    az = np.einsum("sk,sk->s", a, inv_z[face])
+    dz = np.einsum("sk,sk->s", d, inv_z[face])
+    table = np.concatenate([a, az[:, None], d, dz[:, None]], axis=1)
+    ok = count > 0
+    return face[ok], row[ok], c0[ok], count[ok], table[ok]
+
+
+def _span_chunks(count):
+    """Split spans into consecutive ranges [start, stop) of at most ~CHUNK candidates (a
+    single span, at most one image row, may exceed it)."""
+    ends = np.cumsum(count)
+    cuts = np.searchsorted(ends, np.arange(CHUNK, int(ends[-1]), CHUNK), side="right")
+    bounds = np.unique(np.concatenate([[0], cuts, [len(count)]]))
+    return zip(bounds[:-1], bounds[1:])
+
+
+def _depth_keys(face, row, c0, count, table, w):
+    """Candidate pixels of some spans -> flat pixel index (c,) int64 and packed z-buffer key
+    (c,) int64: float32 depth bits << 32 | face for pixel centres inside their triangle (edges
+    included), _NO_KEY outside (positive float32 bit patterns order like the floats)."""
+    span = np.repeat(np.arange(len(count)), count)
+    col = c0[span] + np.arange(len(span)) - (np.cumsum(count) - count)[span]
+    t = table[span]
+    x = col + 0.5
+    # Column by column: numpy reduces a short trailing axis slowly.
+    inside = t[:, 0] * x + t[:, 4] >= -EDGE_EPS
+    inside &= t[:, 1] * x + t[:, 5] >= -EDGE_EPS
+    inside &= t[:, 2] * x + t[:, 6] >= -EDGE_EPS
+    with np.errstate(divide="ignore", invalid="ignore"):  # outside candidates may divide by 0
+        depth = 1.0 / (t[:, 3] * x + t[:, 7])
+    bits = depth.astype(np.float32).view(np.int32).astype(np.int64)
+    key = np.where(inside, (bits << 32) | face[span], _NO_KEY)
+    return row[span] * w + col, key
+
+
+def rasterize(vertices, faces, c2w, fov_x, w, h) -> Raster:
+    """Rasterise a triangle mesh seen by one camera.
+
+    vertices (n, 3) float64 world, faces (m, 3) int64, c2w (4, 4), fov_x radians, image w x h.
+    Both sides of every triangle are drawn; ties in depth go to the lower face index.
+    """
+    vertices = np.asarray(vertices, dtype=np.float64)
+    faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+    keep, xy, inv_z = _screen_triangles(vertices, faces, c2w, fov_x, w, h)
+    lo, hi = _pixel_boxes(xy, w, h)
+    visible = np.all(hi >= lo, axis=1)
+    keep, xy, inv_z, lo, hi = keep[visible], xy[visible], inv_z[visible], lo[visible], hi[visible]
+    coef = _edge_coefficients(xy)
+    zbuf = torch.full((h * w,), _NO_KEY, dtype=torch.int64)
+    face, row, c0, count, table = _spans(lo, hi, coef, inv_z)
+    if len(count):
+        for a, b in _span_chunks(count):
+            pixel, key = _depth_keys(face[a:b], row[a:b], c0[a:b], count[a:b], table[a:b], w)
+            zbuf.scatter_reduce_(0, torch.from_numpy(pixel), torch.from_numpy(key), "amin")
+    return _resolve(zbuf.numpy().reshape(h, w), keep, coef, inv_z)
+
+
+def _resolve(zbuf, keep, coef, inv_z) -> Raster:
+    """Turn the packed z-buffer (h, w) int64 into a Raster, recomputing the winners'
+    perspective-correct barycentrics."""
+    h, w = zbuf.shape
+    hit = zbuf != _NO_KEY
+    local = (zbuf[hit] & 0xFFFFFFFF).astype(np.int64)
+    rows, cols = np.nonzero(hit)
+    p = np.stack([cols + 0.5, rows + 0.5, np.ones(len(rows))], axis=1)
+    b = np.einsum("cki,ci->ck", coef[local], p) * inv_z[local]
+    depth_hit = 1.0 / b.sum(axis=1)
+    face_id = np.full((h, w), -1, dtype=np.int64)
+    face_id[hit] = keep[local]
+    bary = np.zeros((h, w, 3), dtype=np.float32)
+    bary[hit] = b * depth_hit[:, None]
+    depth = np.full((h, w), np.inf, dtype=np.float32)
+    depth[hit] = depth_hit
+    return Raster(face_id, bary, depth)
+
+
+def interpolate(raster: Raster, faces, attr) -> np.ndarray:
+    """Interpolate per-vertex attributes attr (n, k) over the raster -> (h, w, k) float32,
+    zeros on background."""
+    attr = np.asarray(attr)
+    h, w = raster.face_id.shape
+    out = np.zeros((h, w, attr.shape[1]), dtype=np.float32)
+    hit = raster.face_id >= 0
+    corners = attr[np.asarray(faces)[raster.face_id[hit]]]  # (c, 3, k)
+    out[hit] = np.einsum("ck,ckd->cd", raster.bary[hit], corners)
+    return out
+
+
+def sample_texture(texture, uv) -> np.ndarray:
+    """Bilinear lookup of texture (H, W, c) uint8 at uv (..., 2) -> (..., c) float32 [0, 1].
+
+    v is up (row 0 of the texture is v = 1), texel centres at half-integers, coordinates wrap
+    (glTF's default REPEAT).
+    """
+    tex = np.asarray(texture, dtype=np.float32) / 255.0
+    tex = tex.reshape(tex.shape[0], tex.shape[1], -1)
+    th, tw = tex.shape[:2]
+    x = np.asarray(uv[..., 0], dtype=np.float64) * tw - 0.5
+    y = (1.0 - np.asarray(uv[..., 1], dtype=np.float64)) * th - 0.5
+    x0, y0 = np.floor(x), np.floor(y)
+    fx, fy = (x - x0)[..., None], (y - y0)[..., None]
+    c0, r0 = x0.astype(np.int64) % tw, y0.astype(np.int64) % th
+    c1, r1 = (c0 + 1) % tw, (r0 + 1) % th
+    top = tex[r0, c0] * (1 - fx) + tex[r0, c1] * fx
+    bottom = tex[r1, c0] * (1 - fx) + tex[r1, c1] * fx
+    return (top * (1 - fy) + bottom * fy).astype(np.float32)
+
+
+def _base_colour(mesh: Mesh, raster: Raster) -> np.ndarray:
+    """Unlit base colour (h, w, 3) float32 sRGB of the visible surface (zeros on background):
+    the albedo texture through the UVs, else the vertex colours, else constant GREY."""
+    hit = raster.face_id >= 0
+    if mesh.albedo is not None and mesh.uv is not None:
+        colour = sample_texture(mesh.albedo, interpolate(raster, mesh.faces, mesh.uv))[..., :3]
+    elif mesh.vertex_colors is not None:
+        colour = interpolate(raster, mesh.faces, mesh.vertex_colors)
+    else:
+        colour = np.full(hit.shape + (3,), GREY, dtype=np.float32)
+    return np.where(hit[..., None], colour, 0.0).astype(np.float32)
+
+
+def _world_normals(mesh: Mesh, raster: Raster) -> np.ndarray:
+    """Unit world normals (h, w, 3) float32 of the visible surface (zeros on background):
+    the file's vertex normals interpolated when the mesh has them, else the face normals (the
+    geometry itself: no smoothing is invented)."""
+    hit = raster.face_id >= 0
+    if mesh.vertex_normals is not None:
+        n = interpolate(raster, mesh.faces, mesh.vertex_normals)
+    else:
+        n = np.zeros(hit.shape + (3,), dtype=np.float32)
+        n[hit] = face_normals(mesh.vertices, mesh.faces)[raster.face_id[hit]]
+    return _unit(n)
+
+
+def _unit(n: np.ndarray) -> np.ndarray:
+    """Normalise (..., 3) vectors, leaving zero vectors zero."""
+    length = np.linalg.norm(n, axis=-1, keepdims=True)
+    return (n / np.maximum(length, 1e-12)).astype(np.float32)
+
+
+def _box(image: np.ndarray, k: int) -> np.ndarray:
+    """Mean over k x k pixel blocks: (k h, k w, ...) -> (h, w, ...)."""
+    kh, kw = image.shape[:2]
+    return image.reshape(kh // k, k, kw // k, k, *image.shape[2:]).mean(axis=(1, 3))
+
+
+def render_mesh(mesh: Mesh, c2w, fov_x, w, h, supersample=1) -> dict:
+    """Render a mesh's unlit base colour, world normals, mask and depth.
+
+    Returns rgb (h, w, 3) float32 [0, 1] (not premultiplied: the mean colour of the covered
+    subsamples, zeros where nothing is covered), alpha (h, w) float32 coverage, mask (h, w) bool
+    (alpha >= 0.5), normal (h, w, 3) float32 world unit (zeros on background), depth (h, w)
+    float32 (nearest subsample, inf on background). supersample=k renders k w x k h pixels and
+    box-filters them (anti-aliasing); composite with rgb * alpha + background * (1 - alpha).
+    """
+    k = int(supersample)
+    raster = rasterize(mesh.vertices, mesh.faces, c2w, fov_x, k * w, k * h)
+    hit = (raster.face_id >= 0).astype(np.float32)
+    alpha = _box(hit, k)
+    covered = np.maximum(alpha, 1e-12)[..., None]
+    rgb = _box(_base_colour(mesh, raster), k) / covered
+    normal = _unit(_box(_world_normals(mesh, raster), k))
+    depth = raster.depth.reshape(h, k, w, k).min(axis=(1, 3))
+    return {"rgb": rgb.astype(np.float32), "alpha": alpha.astype(np.float32),
+            "mask": alpha >= 0.5, "normal": normal, "depth": depth}
+
+
+def render_view_set(mesh: Mesh, cameras, fov_x, w, h):
+    """Render a ViewSet of the mesh from cameras (k, 4, 4) c2w, one sample per pixel (the mask
+    is exactly the pixel centres the surface covers). rgb is the base colour on the object and
+    white elsewhere; normals are world unit on the object, zeros elsewhere; has_normal True."""
+    cameras = np.asarray(cameras, dtype=np.float64).reshape(-1, 4, 4)
+    renders = [render_mesh(mesh, c2w, fov_x, w, h) for c2w in cameras]
+    mask = np.stack([r["mask"] for r in renders])
+    rgb = np.stack([np.where(r["mask"][..., None], r["rgb"], 1.0) for r in renders])
+    normal = np.stack([r["normal"] * r["mask"][..., None] for r in renders])
+    return ViewSet(rgb.astype(np.float32), mask, normal.astype(np.float32),
+                   np.ones(len(cameras), dtype=bool), cameras, float(fov_x),
+                   [f"view_{i:02d}" for i in range(len(cameras))])

@@ -1,0 +1,92 @@
+import numpy as np
+import pytest
+
+from meshformer_core import layout
+from meshformer_core.enhance import (combine_positions_normals, gather_target_normals,
+                                     sample_image, subdivide, unique_edges)
+from meshformer_core.mesh import Mesh, vertex_normals
+from meshformer_core.render import render_view_set
+
+OCTAHEDRON_V = np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]], float)
+OCTAHEDRON_F = np.array([[0, 2, 4], [2, 1, 4], [1, 3, 4], [3, 0, 4],
+                         [2, 0, 5], [1, 2, 5], [3, 1, 5], [0, 3, 5]])
+
+
+def sphere(times=4, radius=0.4, center=(0.0, 0.0, 0.0)):
+    v, f = subdivide(OCTAHEDRON_V, OCTAHEDRON_F, times)
+    return radius * v / np.linalg.norm(v, axis=1, keepdims=True) + center, f
+
+
+def angles_deg(a, b):
+    return np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", a, b), -1, 1)))
+
+
+def test_subdivide_counts_positions_and_orientation():
+    v, f = subdivide(OCTAHEDRON_V, OCTAHEDRON_F, 2)
+    assert len(f) == 16 * 8
+    # V - E + F stays 2 and the original vertices keep their places.
+    assert len(v) - len(unique_edges(f)) + len(f) == 2
+    assert np.array_equal(v[:6], OCTAHEDRON_V)
+    # Midpoints stay on the flat faces: volume unchanged (4/3 for the unit octahedron), outward.
+    tri = v[f]
+    volume = np.einsum("ij,ij->i", tri[:, 0], np.cross(tri[:, 1], tri[:, 2])).sum() / 6
+    assert volume == pytest.approx(4 / 3)
+
+
+def test_enhancement_removes_noise_towards_target_normals():
+    clean, faces = sphere(5)
+    truth = clean / np.linalg.norm(clean, axis=1, keepdims=True)
+    edge = np.linalg.norm(clean[faces[:, 0]] - clean[faces[:, 1]], axis=1).mean()
+    noisy = clean + np.random.default_rng(1).normal(0, 0.4 * edge, (len(clean), 1)) * truth
+    before = angles_deg(vertex_normals(noisy, faces), truth).mean()
+    out = combine_positions_normals(noisy, faces, truth, lam=0.1, iterations=3)
+    after = angles_deg(vertex_normals(out, faces), truth).mean()
+    assert before > 10 and after < 1.5
+    radius_error = np.abs(np.linalg.norm(out, axis=1) - 0.4)
+    assert radius_error.mean() < 0.1 * edge
+
+
+def test_zero_weights_keep_positions_and_partial_weights_act_locally():
+    clean, faces = sphere(3)
+    flat = np.tile([0.0, 0.0, 1.0], (len(clean), 1))
+    assert np.allclose(combine_positions_normals(clean, faces, flat, np.zeros(len(clean))), clean)
+    # Only the top cap asks to be flattened: the bottom barely moves, the top flattens.
+    top = clean[:, 2] > 0.3
+    out = combine_positions_normals(clean, faces, flat, top.astype(float), lam=0.1)
+    moved = np.linalg.norm(out - clean, axis=1)
+    assert moved[clean[:, 2] < -0.2].max() < 0.2 * moved[top].max()
+    assert np.ptp(out[top, 2]) < 0.5 * np.ptp(clean[top, 2])
+    with pytest.raises(ValueError):
+        combine_positions_normals(clean, faces, flat, lam=0.0)
+
+
+def test_sample_image_is_bilinear_over_the_mask():
+    image = np.arange(12, dtype=float).reshape(3, 4, 1)
+    mask = np.ones((3, 4), dtype=bool)
+    values, coverage = sample_image(image, mask, np.array([[1.0, 1.0], [0.5, 0.5], [2.0, 1.5]]))
+    assert np.allclose(values[:, 0], [2.5, 0.0, 5.5]) and np.allclose(coverage, 1.0)
+    mask[0, 1] = False  # the masked-out pixel drops out and the rest renormalise
+    values, coverage = sample_image(image, mask, np.array([[1.0, 1.0]]))
+    assert coverage[0] == pytest.approx(0.75) and values[0, 0] == pytest.approx((0 + 4 + 5) / 3)
+
+
+def test_gather_finds_the_rendered_normals_and_respects_occlusion():
+    fine_v, fine_f = sphere(5)
+    views = render_view_set(Mesh(fine_v, fine_f), layout.standard_cameras(), np.radians(30), 64, 64)
+    v, f = sphere(3, radius=0.4)
+    normals, weights = gather_target_normals(v, f, views)
+    seen = weights > 0
+    radial = v / np.linalg.norm(v, axis=1, keepdims=True)
+    assert seen.mean() > 0.8 and np.all(weights <= 1)
+    assert np.median(angles_deg(normals[seen], radial[seen])) < 5
+    assert np.all(normals[~seen] == 0)
+
+    # A small sphere right behind a big one, seen by one camera on +X: hidden, so no target.
+    big_v, big_f = sphere(3, radius=0.3)
+    small_v, small_f = sphere(2, radius=0.1, center=(-0.45, 0.0, 0.0))
+    both_v = np.concatenate([big_v, small_v])
+    both_f = np.concatenate([big_f, small_f + len(big_v)])
+    one = render_view_set(Mesh(both_v, both_f), [layout.look_at((2.0, 0, 0))], np.radians(30), 64, 64)
+    _, weights = gather_target_normals(both_v, both_f, one)
+    assert np.all(weights[len(big_v):] == 0)
+    assert (weights[:len(big_v)] > 0).mean() > 0.3
