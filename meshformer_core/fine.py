@@ -49,6 +49,7 @@ ANCHOR_FIRST = 2e-3       # anchor weight per pixel to the hull depth (loose: th
 ANCHOR_LATER = 2e-2       # ... to the fused surface of the previous round
 GRAZING = 0.25            # |cos| between ray and normal below which a pixel pair loses weight
 DEPTH_JUMP = 0.02         # log-depth step of the anchor between neighbours that marks a contour
+CUT_WEIGHT = 1e-4         # weight factor of pixel pairs across an anchor depth jump
 MIN_COMPONENT = 0.02      # connected components under this share of the faces are floaters
 
 
@@ -150,8 +151,10 @@ def _pair_equations(normals, rays, anchor_log, a, b):
     cos = np.minimum(-np.einsum("ij,ij->i", normals[a], rays[a]) / unit[a],
                      -np.einsum("ij,ij->i", normals[b], rays[b]) / unit[b])
     weight = np.where(facing, np.clip(cos / GRAZING, 0.0, 1.0) ** 2, 0.0)
-    jump = np.abs(anchor_log[b] - anchor_log[a])
-    weight = np.where(np.nan_to_num(jump, nan=0.0) > DEPTH_JUMP, 0.01 * weight, weight)
+    # Where the anchor jumps much more than the normals say, the pair straddles an occluding
+    # contour: cut it (almost: a tiny weight keeps the system connected).
+    jump = np.abs(anchor_log[b] - anchor_log[a] - step)
+    weight = np.where(np.nan_to_num(jump, nan=0.0) > DEPTH_JUMP, CUT_WEIGHT * weight, weight)
     return step, weight
 
 

@@ -96,8 +96,9 @@ def _spans(lo, hi, coef, inv_z):
     whose centres may lie inside the triangle.
 
     Each barycentric is affine in x along a row, b_k = A_k x + D_k, and so is the inverse depth
-    (perspective), so a span carries everything its pixels need. Returns row (s,) int64,
-    first column (s,) int64, count (s,) int64 (> 0) and table (s, 8) float64 =
+    (perspective), so a span carries everything its pixels need. Returns face (s,) int64 (into
+    coef), row (s,) int64, first column (s,) int64, count (s,) int64 (> 0) and table (s, 8)
+    float64 =
     (A_0, A_1, A_2, A_z, D_0, D_1, D_2, D_z); the column range is widened by up to one pixel on
     each side so that round-off never loses a pixel (the exact test comes later).
     """
@@ -110,9 +111,11 @@ def _spans(lo, hi, coef, inv_z):
     d = coef[face, :, 1] * y[:, None] + coef[face, :, 2]
     with np.errstate(divide="ignore", invalid="ignore"):
         bound = -d / a
-    left = np.where(a > 0, bound, -np.inf).max(axis=1)
-    right = np.where(a < 0, bound, np.inf).min(axis=1)
-    right = np.where(np.any((a == 0) & (d < -EDGE_EPS), axis=1), -np.inf, right)
+    left = np.where(a > 0, bound, -np.inf)
+    left = np.maximum(np.maximum(left[:, 0], left[:, 1]), left[:, 2])
+    right = np.where(a < 0, bound, np.inf)
+    right = np.where((a == 0) & (d < -EDGE_EPS), -np.inf, right)  # an edge parallel to the row
+    right = np.minimum(np.minimum(right[:, 0], right[:, 1]), right[:, 2])
     c0 = np.clip(np.floor(left - 0.5), lo[face, 0], hi[face, 0] + 1).astype(np.int64)
     c1 = np.clip(np.ceil(right - 0.5), lo[face, 0] - 1, hi[face, 0]).astype(np.int64)
     count = c1 - c0 + 1
@@ -256,10 +259,21 @@ def _unit(n: np.ndarray) -> np.ndarray:
     return (n / np.maximum(length, 1e-12)).astype(np.float32)
 
 
+def _blocks(image: np.ndarray, k: int, reduce) -> np.ndarray:
+    """Reduce k x k pixel blocks, (k h, k w, ...) -> (h, w, ...), with a binary ufunc
+    (np.add, np.minimum) over the k^2 strided sub-images (much faster than a reduction over
+    reshaped block axes)."""
+    out = image[::k, ::k].copy()
+    for di in range(k):
+        for dj in range(k):
+            if di or dj:
+                reduce(out, image[di::k, dj::k], out=out)
+    return out
+
+
 def _box(image: np.ndarray, k: int) -> np.ndarray:
     """Mean over k x k pixel blocks: (k h, k w, ...) -> (h, w, ...)."""
-    kh, kw = image.shape[:2]
-    return image.reshape(kh // k, k, kw // k, k, *image.shape[2:]).mean(axis=(1, 3))
+    return _blocks(image, k, np.add) / (k * k) if k > 1 else image
 
 
 def render_mesh(mesh: Mesh, c2w, fov_x, w, h, supersample=1) -> dict:
@@ -278,7 +292,7 @@ def render_mesh(mesh: Mesh, c2w, fov_x, w, h, supersample=1) -> dict:
     covered = np.maximum(alpha, 1e-12)[..., None]
     rgb = _box(_base_colour(mesh, raster), k) / covered
     normal = _unit(_box(_world_normals(mesh, raster), k))
-    depth = raster.depth.reshape(h, k, w, k).min(axis=(1, 3))
+    depth = _blocks(raster.depth, k, np.minimum)
     return {"rgb": rgb.astype(np.float32), "alpha": alpha.astype(np.float32),
             "mask": alpha >= 0.5, "normal": normal, "depth": depth}
 

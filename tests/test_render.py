@@ -115,9 +115,9 @@ def test_huge_triangles_are_chunked_without_changing_the_image(monkeypatch):
 
 
 def test_100k_faces_at_320_pixels_rasterise_in_under_half_a_second():
-    s = trimesh.creation.uv_sphere(radius=0.5, count=[224, 224])  # ~100k faces
+    s = trimesh.creation.uv_sphere(radius=0.5, count=[158, 158])  # ~100k faces
     v, f = np.asarray(s.vertices), np.asarray(s.faces)
-    assert len(f) > 95_000
+    assert 95_000 < len(f) < 105_000
     c2w = np.array(layout.standard_cameras()[0])
     best = math.inf
     for _ in range(3):

@@ -109,7 +109,7 @@ CONFIGS = {
         voxel=UNetConfig(resolutions=(16, 8, 4, 4), channels=(16, 24, 32, 48),
                          transformer_layers=2, transformer_width=48, transformer_heads=4,
                          attention_heads=2, out_channels=1),
-        sparse=UNetConfig(resolutions=(64, 32, 16, 8, 4, 4), channels=(8, 16, 24, 32, 48, 64),
+        sparse=UNetConfig(resolutions=(48, 24, 12, 6, 3, 3), channels=(8, 16, 24, 32, 48, 64),
                           transformer_layers=2, transformer_width=64, transformer_heads=4,
                           attention_heads=2, out_channels=16),
         heads=HeadConfig(hidden=32, layers=2),

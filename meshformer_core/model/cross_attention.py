@@ -52,30 +52,28 @@ def project_points(points: torch.Tensor, c2w: torch.Tensor, fov_x: torch.Tensor,
     return grid, in_view
 
 
-def sample_views(views: ViewFeatures, points: torch.Tensor, batch: torch.Tensor):
-    """The m projected 2D features of each point.
+def sample_views(maps: list, views: ViewFeatures, points: torch.Tensor, batch: torch.Tensor):
+    """Bilinear samples of per-view maps at the projections of points.
 
-    points (N, 3) world, batch (N,) int64 -> tokens (N, m, Cf + 6) and valid (N, m) bool.
+    maps: tensors (B, m, C_k, H_k, W_k) (any resolutions: the image spans [-1, 1] in each);
+    points (N, 3) world, batch (N,) int64 -> samples [(N, m, C_k)] and valid (N, m) bool.
     """
     b_count, m = views.valid.shape
     h, w = views.pixels.shape[-2:]
-    rows_all, tokens, valid = [], [], []
+    rows_all, samples, valid = [], [], []
     for b in range(b_count):
         rows = torch.nonzero(batch == b).squeeze(1)
-        if len(rows) == 0:
-            continue
         pts = points[rows]
         grid, in_view = project_points(pts, views.c2w[b].expand(len(pts), -1, -1, -1),
                                        views.fov_x[b].expand(len(pts)), w, h)
-        g = grid.transpose(0, 1)[:, None].to(views.feats.dtype)  # (m, 1, n, 2)
-        f = F.grid_sample(views.feats[b], g, mode="bilinear", align_corners=False)
-        p = F.grid_sample(views.pixels[b], g, mode="bilinear", align_corners=False)
-        sampled = torch.cat([f, p], dim=1)[:, :, 0].permute(2, 0, 1)  # (n, m, Cf + 6)
+        g = grid.transpose(0, 1)[:, None].to(maps[0].dtype)  # (m, 1, n, 2)
         rows_all.append(rows)
-        tokens.append(sampled.to(points.dtype))
+        samples.append([F.grid_sample(x[b], g, mode="bilinear", align_corners=False)[:, :, 0]
+                        .permute(2, 0, 1) for x in maps])  # (n, m, C_k)
         valid.append(in_view & views.valid[b][None])
     inverse = torch.argsort(torch.cat(rows_all))
-    return torch.cat(tokens)[inverse], torch.cat(valid)[inverse]
+    return ([torch.cat([s[k] for s in samples])[inverse] for k in range(len(maps))],
+            torch.cat(valid)[inverse])
 
 
 class ProjectionAwareCrossAttention(nn.Module):
@@ -85,7 +83,7 @@ class ProjectionAwareCrossAttention(nn.Module):
         super().__init__()
         self.heads = heads if dim % heads == 0 else 1
         self.norm = nn.LayerNorm(dim)
-        self.view_in = nn.Linear(view_dim, dim)
+        self.view_in = nn.Linear(view_dim, dim)  # maps p_i = (f, g, c, n) to the voxel width
         self.view_norm = nn.LayerNorm(dim)
         self.q = nn.Linear(dim, dim)
         self.kv = nn.Linear(dim, 2 * dim)
@@ -94,9 +92,21 @@ class ProjectionAwareCrossAttention(nn.Module):
     def forward(self, v: torch.Tensor, points: torch.Tensor, batch: torch.Tensor,
                 views: ViewFeatures) -> torch.Tensor:
         n, c = v.shape
-        p, valid = sample_views(views, points, batch)
+        feats, pixels = views.feats.to(v.dtype), views.pixels.to(v.dtype)
+        if n > pixels.shape[-1] * pixels.shape[-2]:
+            # Many points: map the images to C channels first (a linear map commutes with
+            # bilinear sampling), then sample C instead of Cf + 6 channels per point and view.
+            cf = feats.shape[2]
+            weight, bias = self.view_in.weight.to(v.dtype), self.view_in.bias.to(v.dtype)
+            maps = [torch.einsum("bmchw,dc->bmdhw", feats, weight[:, :cf]),
+                    torch.einsum("bmchw,dc->bmdhw", pixels, weight[:, cf:])]
+            (f, c), valid = sample_views(maps, views, points, batch)
+            p = f + c + bias
+        else:
+            (f, c), valid = sample_views([feats, pixels], views, points, batch)
+            p = self.view_in(torch.cat([f, c], -1))
         vn = self.norm(v)
-        tokens = torch.cat([vn[:, None], self.view_norm(self.view_in(p.to(v.dtype)))], dim=1)
+        tokens = torch.cat([vn[:, None], self.view_norm(p)], dim=1)
         d = c // self.heads
         q = self.q(vn).view(n, 1, self.heads, d).transpose(1, 2)  # (n, h, 1, d)
         k, val = self.kv(tokens).view(n, -1, 2, self.heads, d).permute(2, 0, 3, 1, 4)
