@@ -21,8 +21,9 @@ def result_collection(scene):
     return collection
 
 
-def _load_image(path, colourspace, pack):
+def _load_image(path, name, colourspace, pack):
     image = bpy.data.images.load(path, check_existing=False)
+    image.name = name
     image.colorspace_settings.name = colourspace
     if pack:
         image.pack()
@@ -30,7 +31,7 @@ def _load_image(path, colourspace, pack):
 
 
 def textured_material(name, albedo_path, normal_path, uv_map, pack):
-    """A Principled BSDF with the albedo (sRGB) on Base Color and the tangent-space normal map
+    """Material `name`: a Principled BSDF with the albedo (sRGB) on Base Color and the tangent-space normal map
     (Non-Color, through a Normal Map node on `uv_map`) on Normal."""
     material = bpy.data.materials.new(name)
     if material.node_tree is None:
@@ -42,11 +43,11 @@ def textured_material(name, albedo_path, normal_path, uv_map, pack):
     shader = tree.nodes.new("ShaderNodeBsdfPrincipled")
     tree.links.new(shader.outputs["BSDF"], output.inputs["Surface"])
     albedo = tree.nodes.new("ShaderNodeTexImage")
-    albedo.image = _load_image(albedo_path, 'sRGB', pack)
+    albedo.image = _load_image(albedo_path, f"{name}_albedo", 'sRGB', pack)
     albedo.location = (-500, 200)
     tree.links.new(albedo.outputs["Color"], shader.inputs["Base Color"])
     normal = tree.nodes.new("ShaderNodeTexImage")
-    normal.image = _load_image(normal_path, 'Non-Color', pack)
+    normal.image = _load_image(normal_path, f"{name}_normal", 'Non-Color', pack)
     normal.location = (-500, -200)
     normal_map = tree.nodes.new("ShaderNodeNormalMap")
     normal_map.space = 'TANGENT'
@@ -84,6 +85,7 @@ def import_result(out_dir, name, pack_images=True, context=None):
     for obj in created["objects"]:
         if obj is not result:
             bpy.data.objects.remove(obj)
+    result.data.materials.clear()
     for material in created["materials"]:
         bpy.data.materials.remove(material)
     for image in created["images"]:
@@ -92,9 +94,8 @@ def import_result(out_dir, name, pack_images=True, context=None):
     result.name = name
     result.data.name = name
     uv_layer = result.data.uv_layers.active
-    result.data.materials.clear()
     result.data.materials.append(textured_material(
-        f"{name}_material", paths["albedo"], paths["normal"], uv_layer.name if uv_layer else "",
+        name, paths["albedo"], paths["normal"], uv_layer.name if uv_layer else "",
         pack_images))
     collection = result_collection(context.scene)
     for owner in list(result.users_collection):

@@ -25,8 +25,7 @@ from scipy.sparse.linalg import spsolve
 
 from meshformer_core.cameras import focal_length, project
 from meshformer_core.mesh import vertex_normals
-from meshformer_core.render import (_candidates, _edge_coefficients, _pixel_boxes, CHUNK,
-                                    rasterize, sample_texture)
+from meshformer_core.render import rasterize, sample_texture
 
 COS_POWER = 4  # sharper than cos: the most frontal view dominates, blur between views is small
 MIN_COS = 0.05  # grazing views see nothing usable
@@ -138,28 +137,19 @@ def _interpolate(faces, face, bary, attr) -> np.ndarray:
 
 def texels(mesh, size: int, normals=None) -> Texels:
     """Rasterise `mesh` in UV space at size x size: every texel whose centre lies in a UV
-    triangle (overlapping charts: the later face wins). normals (n, 3) default
-    shading_normals(mesh)."""
+    triangle. normals (n, 3) default shading_normals(mesh).
+
+    Done with render.rasterize: a camera at the origin looking down -Z with a 90 degree field of
+    view (focal length size / 2) sees the point (2u - 1, 2v - 1, -1) at image coordinates
+    (u size, (1 - v) size), i.e. exactly at texel (u, v); at constant depth its perspective-correct
+    barycentrics are the affine ones.
+    """
     uv = np.asarray(mesh.uv, dtype=np.float64)
-    xy = np.stack([uv[:, 0] * size, (1.0 - uv[:, 1]) * size], axis=1)[mesh.faces]
-    e1, e2 = xy[:, 1] - xy[:, 0], xy[:, 2] - xy[:, 0]
-    faces = np.flatnonzero(np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]) > 1e-12)
-    lo, hi = _pixel_boxes(xy[faces], size, size)
-    keep = np.all(hi >= lo, axis=1)
-    faces, lo, hi = faces[keep], lo[keep], hi[keep]
-    coef = _edge_coefficients(xy[faces])
-    face_id = np.full((size, size), -1, dtype=np.int64)
-    bary = np.zeros((size, size, 3))
-    total = int(np.prod(hi - lo + 1, axis=1).sum())
-    for start in range(0, total, CHUNK):
-        local, col, row = _candidates(lo, hi, start, min(start + CHUNK, total))
-        b = np.einsum("cki,ci->ck", coef[local],
-                      np.stack([col + 0.5, row + 0.5, np.ones(len(col))], axis=1))
-        inside = np.all(b >= -1e-9, axis=1)
-        face_id[row[inside], col[inside]] = faces[local[inside]]
-        bary[row[inside], col[inside]] = b[inside]
-    rows, cols = np.nonzero(face_id >= 0)
-    face, b = face_id[rows, cols], bary[rows, cols]
+    plane = np.column_stack([2.0 * uv - 1.0, -np.ones(len(uv))])
+    raster = rasterize(plane, mesh.faces, np.eye(4), np.pi / 2.0, size, size)
+    rows, cols = np.nonzero(raster.face_id >= 0)
+    face = raster.face_id[rows, cols]
+    b = raster.bary[rows, cols].astype(np.float64)
     normals = shading_normals(mesh) if normals is None else normals
     return Texels(size, rows, cols, face, b, _interpolate(mesh.faces, face, b, mesh.vertices),
                   _unit(_interpolate(mesh.faces, face, b, normals)))

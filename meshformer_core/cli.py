@@ -75,6 +75,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--distance", type=float, default=2.0)
     p.add_argument("--normalize", action="store_true",
                    help="first fit the mesh into a sphere of radius 0.5 at the origin")
+    p.add_argument("--camera-normals", action="store_true",
+                   help="write camera-space normal maps (normal_space: camera)")
     p.set_defaults(handler=cmd_render)
 
     p = sub.add_parser("preview", help="turntable contact sheet of a mesh")
@@ -149,7 +151,8 @@ def cmd_render(args) -> int:
     cameras = np.array(layout.standard_cameras(distance=args.distance))
     views = render.render_view_set(mesh, cameras, np.radians(layout.FOV_DEG),
                                    args.resolution, args.resolution)
-    views_io.write_view_set(views, args.out)
+    views_io.write_view_set(views, args.out,
+                            normal_space="camera" if args.camera_normals else "world")
     print(os.path.abspath(args.out))
     return protocol.EXIT_OK
 

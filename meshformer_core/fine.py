@@ -49,6 +49,8 @@ ANCHOR_FIRST = 2e-3       # anchor weight per pixel to the hull depth (loose: th
 ANCHOR_LATER = 2e-2       # ... to the fused surface of the previous round
 GRAZING = 0.25            # |cos| between ray and normal below which a pixel pair loses weight
 DEPTH_JUMP = 0.02         # log-depth step of the anchor between neighbours that marks a contour
+ROBUST_ROUNDS = 2          # re-weighted solves of the normal integration
+ROBUST_SCALE = 0.003      # log-depth residual at which a pixel pair's weight halves
 CUT_WEIGHT = 1e-4         # weight factor of pixel pairs across an anchor depth jump
 MIN_COMPONENT = 0.02      # connected components under this share of the faces are floaters
 
@@ -170,6 +172,20 @@ def _fill_anchor(anchor: np.ndarray, mask: np.ndarray):
     return logs[tuple(nearest)], np.where(valid, 1.0, 0.01)
 
 
+def _robust(residual):
+    """Cauchy weights (q,) of the pair residuals in log depth: pairs that the solution has to break
+    (depth discontinuities the anchor did not show) lose their pull in the next solve."""
+    return 1.0 / (1.0 + (residual / ROBUST_SCALE) ** 2)
+
+
+def _solve_log_depth(diff, weight, step, mu, target, x0):
+    """argmin_x sum weight (diff x - step)^2 + sum mu (x - target)^2, by preconditioned CG."""
+    lhs = (diff.T @ sp.diags(weight) @ diff + sp.diags(mu)).tocsr()
+    rhs = diff.T @ (weight * step) + mu * target
+    x, _ = cg(lhs, rhs, x0=x0, rtol=1e-7, maxiter=1500, M=sp.diags(1.0 / lhs.diagonal()))
+    return x
+
+
 def integrate_normals(normals_cam, mask, anchor, fov_x, anchor_weight):
     """A view's depth map from its normal map.
 
@@ -193,10 +209,9 @@ def integrate_normals(normals_cam, mask, anchor, fov_x, anchor_weight):
                           (np.concatenate([np.arange(len(a))] * 2),
                            np.concatenate([index[a], index[b]]))), shape=(len(a), n))
     mu = anchor_weight * anchor_conf.reshape(-1)[pixels]
-    lhs = (diff.T @ sp.diags(weight) @ diff + sp.diags(mu)).tocsr()
-    rhs = diff.T @ (weight * step) + mu * anchor_log[pixels]
-    x, _ = cg(lhs, rhs, x0=anchor_log[pixels], rtol=1e-7, maxiter=1500,
-              M=sp.diags(1.0 / lhs.diagonal()))
+    x = anchor_log[pixels]
+    for _ in range(ROBUST_ROUNDS + 1):
+        x = _solve_log_depth(diff, weight * _robust(diff @ x - step), step, mu, anchor_log[pixels], x)
     depth = np.full(h * w, np.inf)
     depth[pixels] = np.exp(x)
     cos = np.clip(-np.einsum("ij,ij->i", normals, rays) / np.linalg.norm(rays, axis=1), 0, 1)

@@ -7,10 +7,10 @@ The rasteriser is exact at pixel centres: every row of every triangle's screen b
 becomes a scanline span of the columns the triangle may cover, the spans' pixels are enumerated
 in chunks of bounded size (one huge triangle is as safe as many small ones), each candidate pixel
 is tested against the triangle's edge functions and the nearest candidate per pixel wins through
-one scatter-min over a packed int64 key (float32 depth bits above, face index below). Barycentrics are then recomputed for the
-winners only, perspective-correct. Triangles with a vertex closer than `NEAR` to the camera plane
-(behind the camera or grazing it) are dropped rather than clipped: the cameras of a view set sit
-outside the object.
+one scatter-min over a packed int64 key (float32 depth bits above, face index below).
+Barycentrics are then recomputed for the winners only, perspective-correct. Triangles with a
+vertex closer than `NEAR` to the camera plane (behind the camera or grazing it) are dropped rather
+than clipped: the cameras of a view set sit outside the object.
 """
 
 from dataclasses import dataclass

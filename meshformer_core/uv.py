@@ -9,6 +9,7 @@ import numpy as np
 import xatlas
 
 from meshformer_core.errors import InputError
+from meshformer_core.mesh import face_normals
 
 # The atlas is packed for this texture size; the UVs are normalised to [0, 1] so any other
 # texture size works, only the padding (in texels) scales with it.
@@ -16,14 +17,18 @@ ATLAS_RESOLUTION = 1024
 # Empty texels kept between charts at ATLAS_RESOLUTION: bilinear filtering and the seam
 # dilation of the baker (bake.py) need room, and mipmaps a little more.
 PADDING_TEXELS = 4
+# Longest chart boundary, as a fraction of sqrt(surface area) (so independent of scale). Unbounded
+# charts grow to a handful of huge ones whose flattening takes xatlas minutes on 100k faces
+# (measured: 40k faces 15 s, 6 charts); this bound gives ~150 charts in 2 s (40k) / 5 s (97k)
+# at about the same atlas utilisation (62 % against 68 %).
+BOUNDARY_FRACTION = 0.6
 
 
-def _options():
-    """xatlas chart and pack options: default charting, packing for a 1024 map."""
+def _options(surface_area: float):
+    """xatlas chart and pack options for a mesh of `surface_area`, packing for a 1024 map."""
     chart = xatlas.ChartOptions()
-    # One iteration of chart growing (the default): more iterations barely change the charts
-    # here but cost seconds on 100k faces.
-    chart.max_iterations = 1
+    chart.max_iterations = 1  # xatlas' default; more iterations cost seconds, change little
+    chart.max_boundary_length = BOUNDARY_FRACTION * float(np.sqrt(surface_area))
     pack = xatlas.PackOptions()
     pack.resolution = ATLAS_RESOLUTION
     pack.padding = PADDING_TEXELS
@@ -50,7 +55,8 @@ def unwrap(vertices: np.ndarray, faces: np.ndarray):
     atlas = xatlas.Atlas()
     atlas.add_mesh(np.ascontiguousarray(vertices, dtype=np.float32),
                    np.ascontiguousarray(faces, dtype=np.uint32))
-    atlas.generate(*_options())
+    area = 0.5 * np.linalg.norm(face_normals(vertices, faces, unit=False), axis=1).sum()
+    atlas.generate(*_options(area))
     source_index, new_faces, uv = atlas[0]
     source_index = np.asarray(source_index, dtype=np.int64)
     # Positions come from the float64 input, not xatlas' float32 copy, so they stay exact.

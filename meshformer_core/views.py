@@ -246,7 +246,8 @@ def _load_frame(folder: Path, frame, index: int, space: str, size, tj: Path):
     c2w (4,4), name); size (h, w) or None to take the colour image's."""
     where = f"{tj} frame {index}"
     if not isinstance(frame, dict) or not isinstance(frame.get("file_path"), str):
-        raise InputError(f"{where} has no file_path", "each frame needs a file_path to its RGBA image")
+        raise InputError(f"{where} has no file_path",
+                         "each frame needs a file_path to its RGBA image")
     c2w = _camera_matrix(frame.get("transform_matrix"), where)
     images = {}
     for key in ("file_path", "normal_path", "mask_path"):
@@ -287,7 +288,8 @@ def load_view_set(folder) -> ViewSet:
     try:
         size = (int(meta["h"]), int(meta["w"])) if "w" in meta and "h" in meta else None
     except (TypeError, ValueError) as exc:
-        raise InputError(f"{tj}: w and h must be integers", "set w and h to the image size") from exc
+        raise InputError(f"{tj}: w and h must be integers",
+                         "set w and h to the image size in pixels") from exc
     frames = []
     for index, frame in enumerate(meta["frames"]):
         frames.append(_load_frame(folder, frame, index, space, size, tj))
@@ -317,10 +319,13 @@ def _replace_dir(tmp: Path, folder: Path):
         os.replace(tmp, folder)
 
 
-def write_view_set(views: ViewSet, folder):
+def write_view_set(views: ViewSet, folder, normal_space="world"):
     """Write `views` as a view-set folder: rgb_XX.png (8-bit RGBA, alpha = mask), normal_XX.png
-    (world normals n*0.5+0.5, alpha = mask) for the frames that have one, transforms.json.
-    Written to a temporary sibling folder and renamed into place: no half-written view set."""
+    (normals n*0.5+0.5, alpha = mask; world space, or each frame's camera space with
+    normal_space="camera") for the frames that have one, transforms.json. Written to a temporary
+    sibling folder and renamed into place: no half-written view set."""
+    if normal_space not in ("world", "camera"):
+        raise ValueError(f"normal_space must be world or camera, not {normal_space!r}")
     folder = Path(folder)
     folder.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{folder.name}.", dir=folder.parent))
@@ -331,10 +336,13 @@ def write_view_set(views: ViewSet, folder):
             _rgba8(views.rgb[i], views.mask[i]).save(tmp / frame["file_path"])
             if views.has_normal[i]:
                 frame["normal_path"] = f"normal_{i:02d}.png"
-                _rgba8(views.normal[i] * 0.5 + 0.5, views.mask[i]).save(tmp / frame["normal_path"])
+                # Rows times R = R^T n: world to camera.
+                n = views.normal[i] @ views.c2w[i, :3, :3] if normal_space == "camera" \
+                    else views.normal[i]
+                _rgba8(n * 0.5 + 0.5, views.mask[i]).save(tmp / frame["normal_path"])
             frames.append(frame)
         meta = {"camera_angle_x": float(views.fov_x), "w": views.w, "h": views.h,
-                "normal_space": "world", "normal_encoding": "n*0.5+0.5", "frames": frames}
+                "normal_space": normal_space, "normal_encoding": "n*0.5+0.5", "frames": frames}
         (tmp / "transforms.json").write_text(json.dumps(meta, indent=1), encoding="utf-8")
         _replace_dir(tmp, folder)
     except BaseException:

@@ -80,7 +80,7 @@ def script_arguments():
     """The arguments meant for this script: after `--` under Blender, else all of them."""
     if "--" in sys.argv:
         return sys.argv[sys.argv.index("--") + 1:]
-    return [] if bpy.app.binary_path and sys.argv[0] == bpy.app.binary_path else sys.argv[1:]
+    return sys.argv[1:] if sys.argv[0].endswith(".py") else []
 
 
 def inputs_of_shard(folder, shard):
@@ -117,27 +117,21 @@ def stage_printer(name):
 
 def reconstruct_one(api, path, out_dir, args):
     objects = load_objects(path)
-    result = api.reconstruct(
+    return api.reconstruct(
         objects, out_dir, report=stage_printer(os.path.basename(path)), preset=args.preset,
         resolution=args.resolution, samples=args.samples, lighting=args.lighting,
         texture_size=args.texture_size, enhance=not args.no_enhance,
         enhance_strength=args.enhance_strength, python=args.python, threads=args.threads)
-    return result
 
 
-def log_failure(out_root, name, error):
+def log_failure(out_root, name, error, with_traceback):
+    """Append the failure to OUT/failures.log; returns its one-line description."""
     detail = str(error) or type(error).__name__
     with open(os.path.join(out_root, "failures.log"), "a") as stream:
         stream.write(f"{time.strftime('%Y-%m-%d %H:%M:%S')} {name}: {detail}\n")
-        if not isinstance(error, (api_error_types())):
+        if with_traceback:
             stream.write("".join(traceback.format_exception(error)))
     return detail
-
-
-def api_error_types():
-    from meshformer.addon.runner import JobError
-
-    return (JobError, ValueError, RuntimeError)
 
 
 def summary_table(rows):
@@ -170,12 +164,17 @@ def main(argv):
         try:
             result = reconstruct_one(api, os.path.join(os.path.abspath(args.input), name),
                                      out_dir, args)
-        except Exception as error:
-            rows.append((name, "failed", f"{time.perf_counter() - started:.1f}",
-                         log_failure(out_root, name, error)))
+        except (api.JobError, ValueError, RuntimeError) as error:  # bad input, failed import
+            failure = log_failure(out_root, name, error, with_traceback=False)
+        except Exception as error:  # anything else: log it with its traceback and go on
+            failure = log_failure(out_root, name, error, with_traceback=True)
+        else:
+            failure = None
+        seconds = f"{time.perf_counter() - started:.1f}"
+        if failure is not None:
+            rows.append((name, "failed", seconds, failure))
             continue
-        rows.append((name, "done", f"{time.perf_counter() - started:.1f}",
-                     result.outputs.get("glb", os.path.join(out_dir, "mesh.glb"))))
+        rows.append((name, "done", seconds, result.timing_text()))
     print(summary_table(rows) if rows else "nothing to do", flush=True)
     return 1 if any(row[1] == "failed" for row in rows) else 0
 

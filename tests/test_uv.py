@@ -50,8 +50,9 @@ def test_charts_are_padded_apart_at_1024():
     surface = texels(Mesh(new_vertices, new_faces, uv=uv), 1024)
     covered = np.zeros((1024, 1024), dtype=bool)
     covered[surface.rows, surface.cols] = True
-    labels, count = ndimage.label(covered)
-    grown = ndimage.grey_dilation(labels, size=(3, 3))  # one texel of growth
+    # 8-connected charts; growing each by one texel (8 neighbours) never reaches another.
+    labels, count = ndimage.label(covered, structure=np.ones((3, 3)))
+    grown = ndimage.grey_dilation(labels, size=(3, 3))
     clash = (grown != labels) & (labels > 0)
     assert count > 1 and not clash.any()
 

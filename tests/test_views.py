@@ -107,6 +107,14 @@ def test_camera_space_normals_are_rotated_to_world(tmp_path):
     _write_frame_set(tmp_path, frames, w=32, h=32, normal_space="camera")
     loaded = views.load_view_set(tmp_path)
     np.testing.assert_allclose(loaded.normal, rendered.normal, atol=0.01)
+    # The writer's camera space is the same convention: its files read back alike.
+    views.write_view_set(rendered, tmp_path / "written", normal_space="camera")
+    assert json.loads((tmp_path / "written" / "transforms.json").read_text())["normal_space"] \
+        == "camera"
+    written = np.asarray(Image.open(tmp_path / "written" / "normal_03.png"))
+    np.testing.assert_array_equal(written, np.asarray(Image.open(tmp_path / "n3.png")))
+    np.testing.assert_allclose(views.load_view_set(tmp_path / "written").normal, rendered.normal,
+                               atol=0.01)
 
 
 def test_16_bit_colour_and_normal_pngs_keep_their_precision(tmp_path):
@@ -115,7 +123,8 @@ def test_16_bit_colour_and_normal_pngs_keep_their_precision(tmp_path):
     mask = np.ones((h, w), bool)
     mask[0, 0] = False
     rgb16 = rng.integers(0, 65536, (h, w, 3)).astype(np.uint16)
-    _png16(tmp_path / "rgb.png", np.concatenate([rgb16, (mask * 65535)[..., None]], 2).astype(np.uint16))
+    alpha16 = (mask * 65535).astype(np.uint16)[..., None]
+    _png16(tmp_path / "rgb.png", np.concatenate([rgb16, alpha16], axis=2))
     n = rng.normal(size=(h, w, 3))
     n /= np.linalg.norm(n, axis=-1, keepdims=True)
     n16 = np.round((n * 0.5 + 0.5) * 65535).astype(np.uint16)

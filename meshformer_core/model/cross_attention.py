@@ -100,11 +100,11 @@ class ProjectionAwareCrossAttention(nn.Module):
             weight, bias = self.view_in.weight.to(v.dtype), self.view_in.bias.to(v.dtype)
             maps = [torch.einsum("bmchw,dc->bmdhw", feats, weight[:, :cf]),
                     torch.einsum("bmchw,dc->bmdhw", pixels, weight[:, cf:])]
-            (f, c), valid = sample_views(maps, views, points, batch)
-            p = f + c + bias
+            (f, px), valid = sample_views(maps, views, points, batch)
+            p = f + px + bias
         else:
-            (f, c), valid = sample_views([feats, pixels], views, points, batch)
-            p = self.view_in(torch.cat([f, c], -1))
+            (f, px), valid = sample_views([feats, pixels], views, points, batch)
+            p = self.view_in(torch.cat([f, px], -1))
         vn = self.norm(v)
         tokens = torch.cat([vn[:, None], self.view_norm(p)], dim=1)
         d = c // self.heads
