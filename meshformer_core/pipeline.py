@@ -134,20 +134,35 @@ def reconstruct(views, out_dir: str, options: Options, reporter) -> dict:
 
 
 def _subdivide_with_uv(mesh: Mesh, times: int) -> Mesh:
-    """Midpoint subdivision that carries UVs along (enhance's --subdivide)."""
+    """Midpoint subdivision that carries UVs along (enhance's --subdivide): the UVs ride as two
+    extra coordinates, since a midpoint is a midpoint in every coordinate."""
     from meshformer_core import enhance
 
     if times <= 0:
         return mesh
-    vertices, faces = mesh.vertices, mesh.faces
-    uv = mesh.uv
-    for _ in range(times):
-        new_vertices, new_faces, parents = enhance.subdivide(vertices, faces, 1, return_parents=True)
-        if uv is not None:
-            uv = 0.5 * (uv[parents[:, 0]] + uv[parents[:, 1]])
-        vertices, faces = new_vertices, new_faces
-    return mesh.copy(vertices=vertices, faces=faces, uv=uv, vertex_normals=None,
+    carried = mesh.vertices if mesh.uv is None else np.hstack([mesh.vertices, mesh.uv])
+    carried, faces = enhance.subdivide(carried, mesh.faces, times)
+    return mesh.copy(vertices=carried[:, :3], faces=faces,
+                     uv=None if mesh.uv is None else carried[:, 3:], vertex_normals=None,
                      vertex_colors=None)
+
+
+def _welded_solve(mesh: Mesh, targets, weights, lam, iterations) -> np.ndarray:
+    """The Nehab solve on the mesh with its UV-seam copies joined (solved apart, the copies would
+    drift apart and tear the seams); returns (n, 3) positions for the unwelded vertices."""
+    from meshformer_core import bake, enhance
+
+    welded = bake.weld(mesh.vertices)
+    count = int(welded.max()) + 1
+    positions = np.zeros((count, 3))
+    positions[welded] = mesh.vertices
+    weights = np.ones(len(welded)) if weights is None else np.asarray(weights, np.float64)
+    summed = np.stack([np.bincount(welded, weights * targets[:, c], count) for c in range(3)], 1)
+    joined_weights = np.bincount(welded, weights, count) / np.bincount(welded, minlength=count)
+    joined_targets = summed / np.maximum(np.linalg.norm(summed, axis=1, keepdims=True), 1e-12)
+    solved = enhance.combine_positions_normals(positions, welded[mesh.faces], joined_targets,
+                                               joined_weights, lam=lam, iterations=iterations)
+    return solved[welded]
 
 
 def enhance_file(mesh_path: str, out_path: str, views_dir=None, normal_map=False,
@@ -187,10 +202,10 @@ def enhance_file(mesh_path: str, out_path: str, views_dir=None, normal_map=False
         targets = mesh.vertex_normals
     reporter.progress("enhance", 0.3, "solving")
     before = mesh.vertices
-    enhanced = enhance.combine_positions_normals(mesh.vertices, mesh.faces, targets, weights,
-                                                 lam=lam, iterations=iterations)
-    mesh = mesh.copy(vertices=enhanced,
-                     vertex_normals=None if mesh.vertex_normals is None else targets)
+    enhanced = _welded_solve(mesh, targets, weights, lam, iterations)
+    # The stored normals now belong to the old surface; the shading comes from the new one (and,
+    # with --normal-map, from the normal map, which must not be applied twice).
+    mesh = mesh.copy(vertices=enhanced, vertex_normals=None)
     reporter.progress("export", 0.0, "writing mesh")
     mesh_io.save_mesh(mesh, out_path)
     moved = np.linalg.norm(enhanced - before, axis=1)

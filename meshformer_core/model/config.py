@@ -1,7 +1,7 @@
 """Named configurations of the MeshFormer network (nerfstudio style: a config picks the parts).
 
 `paper` follows the appendix of Liu et al. 2024 (about 648M parameters); `small` keeps the same
-structure at sizes that train on a 2-core CPU. `get_config(name)` returns a fresh copy, so callers
+structure at sizes that train on a 2-core CPU; `tiny` is for tests. `get_config(name)` returns a fresh copy, so callers
 may edit fields without touching the registry.
 """
 
@@ -113,6 +113,20 @@ CONFIGS = {
                           transformer_layers=2, transformer_width=64, transformer_heads=4,
                           attention_heads=2, out_channels=16),
         heads=HeadConfig(hidden=32, layers=2),
+        sdf_factor=1,
+    ),
+    # For tests and smoke runs only: every part present, seconds per step.
+    "tiny": ModelConfig(
+        name="tiny",
+        image_size=32,
+        vit=ViTConfig(patch_size=8, embed_dim=16, depth=1, num_heads=2, pos_grid=4),
+        voxel=UNetConfig(resolutions=(8, 4, 2, 2), channels=(8, 8, 16, 16), transformer_layers=1,
+                         transformer_width=16, transformer_heads=2, attention_heads=2,
+                         out_channels=1),
+        sparse=UNetConfig(resolutions=(16, 8, 4, 4), channels=(8, 8, 16, 16), transformer_layers=1,
+                          transformer_width=16, transformer_heads=2, attention_heads=2,
+                          out_channels=8),
+        heads=HeadConfig(hidden=16, layers=1),
         sdf_factor=1,
     ),
 }

@@ -38,7 +38,7 @@ def test_generate_suzanne_imports_an_aligned_textured_mesh(addon, job_folder, tm
     suzanne.scale = (0.8, 0.8, 0.8)
     settings = bpy.context.scene.meshformer
     settings.resolution, settings.samples = 128, 8
-    settings.preset, settings.texture_size = "fast", "512"
+    settings.preset, settings.texture_size = "default", "512"
     assert bpy.ops.meshformer.generate() == {'FINISHED'}
 
     result = bpy.data.objects["Suzanne_meshformer"]

@@ -1,0 +1,5 @@
+import sys
+
+from meshformer_core.train.cli import main
+
+sys.exit(main())
