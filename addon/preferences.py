@@ -9,11 +9,10 @@ import tempfile
 import bpy
 
 from . import environment
+from .runner import EXTENSION_ROOT
 
 # The extension's package (`bl_ext.<repo>.meshformer`): this module is `<package>.addon.preferences`.
 ADDON_PACKAGE = __package__.rpartition(".")[0]
-# The extension root: the folder holding `addon/` and `meshformer_core/`.
-EXTENSION_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
 def checkout_python(root=EXTENSION_ROOT):

@@ -15,7 +15,23 @@ import subprocess
 import threading
 
 from ..meshformer_core import protocol
-from . import environment
+
+
+# The extension root: the folder holding `addon/` and `meshformer_core/`.
+EXTENSION_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def core_environment():
+    """The environment of a core process: the shipped `meshformer_core` first on the path, so the
+    core that runs is the one this add-on was built with."""
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join(p for p in (EXTENSION_ROOT, env.get("PYTHONPATH")) if p)
+    env["PYTHONUNBUFFERED"] = "1"
+    return env
+
+
+# One report of a running job: its stage, the overall fraction done in [0, 1], a message.
+Progress = collections.namedtuple("Progress", "stage fraction message")
 
 
 class JobError(Exception):
@@ -68,7 +84,7 @@ class CoreProcess:
             self._process = subprocess.Popen(
                 self.command, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
                 stderr=subprocess.PIPE, text=True, encoding="utf-8", errors="replace", bufsize=1,
-                env=environment.core_environment(), start_new_session=posix,
+                env=core_environment(), start_new_session=posix,
                 creationflags=0 if posix else subprocess.CREATE_NEW_PROCESS_GROUP)
         except OSError as error:
             raise JobError(f"Could not start the core with {self.command[0]}: {error}",

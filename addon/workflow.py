@@ -12,16 +12,13 @@ import shutil
 import sys
 import tempfile
 import time
-from collections import namedtuple
 from dataclasses import dataclass, field
 
 import bpy
 
 from . import importer, mesh_exchange, preferences
 from .render import RenderOptions, check_renderable, render_steps
-from .runner import CoreProcess, JobError, resolve_interpreter
-
-Progress = namedtuple("Progress", "stage fraction message")
+from .runner import CoreProcess, JobError, Progress, resolve_interpreter
 
 PRESETS = ("fast", "default", "high")
 ENGINES = ("fit", "network")

@@ -18,6 +18,7 @@ import sys
 import time
 
 import numpy as np
+from PIL import Image
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
@@ -41,11 +42,15 @@ def procedural_colours(points: np.ndarray) -> np.ndarray:
 
 def ground_truth(path: str) -> Mesh:
     """The source mesh turned from the file's Y up into Blender's Z up (as Blender's OBJ importer
-    does), normalised, coloured (its own texture, else `procedural_colours`)."""
+    does), normalised, coloured: NAME_texture.png beside NAME.obj through the file's UVs (spot),
+    else `procedural_colours`."""
     mesh = mesh_io.load_mesh(path)
     v = mesh.vertices
     mesh = normalized_to_sphere(mesh.copy(vertices=np.stack([v[:, 0], -v[:, 2], v[:, 1]], 1)))
-    if mesh.albedo is None or mesh.uv is None:
+    texture = os.path.splitext(path)[0] + "_texture.png"
+    if mesh.uv is not None and os.path.isfile(texture):
+        mesh.albedo = np.asarray(Image.open(texture).convert("RGB"))
+    else:
         mesh = mesh.copy(uv=None, albedo=None, normal_map=None,
                          vertex_colors=procedural_colours(mesh.vertices))
     return mesh

@@ -37,11 +37,12 @@ from .render import rasterize
 
 # coarse: resolution of the occupancy grid; factor: fine voxels per coarse voxel and axis;
 # band: coarse voxels of the hull's inside kept near its surface; rounds: fitting rounds;
-# smooth: Taubin iterations; enhance_iterations: Nehab iterations.
+# smooth: Taubin iterations; enhance: (passes, Nehab iterations per pass), the normal targets
+# gathered afresh before each pass.
 PRESETS = {
-    "fast": dict(coarse=48, factor=2, band=4, rounds=2, smooth=6, enhance_iterations=1),
-    "default": dict(coarse=64, factor=2, band=5, rounds=3, smooth=6, enhance_iterations=2),
-    "high": dict(coarse=64, factor=3, band=5, rounds=4, smooth=8, enhance_iterations=2),
+    "fast": dict(coarse=48, factor=2, band=4, rounds=2, smooth=6, enhance=(1, 3)),
+    "default": dict(coarse=64, factor=2, band=5, rounds=3, smooth=6, enhance=(2, 3)),
+    "high": dict(coarse=64, factor=3, band=5, rounds=4, smooth=6, enhance=(2, 4)),
 }
 TRUNCATION_VOXELS = 3.0   # half-width of the truncated SDF band, in fine voxels
 HULL_PRIOR_WEIGHT = 0.05  # weight of the hull's SDF beside the views' (cosine-weighted) depths
@@ -52,6 +53,9 @@ DEPTH_JUMP = 0.02         # log-depth step of the anchor between neighbours that
 ROBUST_ROUNDS = 2          # re-weighted solves of the normal integration
 ROBUST_SCALE = 0.003      # log-depth residual at which a pixel pair's weight halves
 CUT_WEIGHT = 1e-4         # weight factor of pixel pairs across an anchor depth jump
+SCALE_SAMPLES = 4000       # pixels per view that judge its depth scale against the silhouettes
+SCALE_MIN_CONF = 0.5       # |cos| between normal and ray of the pixels that judge the scale
+SCALE_OFFSETS = np.linspace(-0.1, 0.1, 41)  # log-depth offsets tried (+-10%)
 MIN_COMPONENT = 0.02      # connected components under this share of the faces are floaters
 
 
@@ -218,11 +222,46 @@ def integrate_normals(normals_cam, mask, anchor, fov_x, anchor_weight):
     return depth.reshape(h, w), np.where(mask.reshape(-1), cos, 0.0).reshape(h, w)
 
 
-def view_depths(views, vertices, faces, anchor_weight):
+def _silhouette_scale(views, k, depth, conf, distances, rng):
+    """Log-depth offset (scalar) of view k's depth map (h, w) that best fits the other views'
+    silhouettes. Integrated normals fix a view's surface up to a scale about its camera centre;
+    anchored to a hull that bulges towards the cameras it comes out too near. Scaling it moves its
+    points across the other views' masks, and only the right scale keeps them all inside: the
+    offset minimising the mean squared distance outside the other cones (a 1-D search) is taken.
+    Grazing pixels (confidence conf (h, w) below SCALE_MIN_CONF) integrate poorly and do not vote."""
+    others = [j for j in range(views.n) if j != k]
+    pixels = np.argwhere(views.mask[k] & (conf >= SCALE_MIN_CONF))
+    if not others or len(pixels) == 0:
+        return 0.0
+    pixels = pixels[rng.choice(len(pixels), min(len(pixels), SCALE_SAMPLES), replace=False)]
+    rays = camera_rays(views.fov_x, views.w, views.h)[pixels[:, 0], pixels[:, 1]]
+    cam = rays * depth[pixels[:, 0], pixels[:, 1], None]
+    rot, eye = views.c2w[k][:3, :3], views.c2w[k][:3, 3]
+    sub = _subset(views, others)
+    best, offset = np.inf, 0.0
+    for candidate in SCALE_OFFSETS:
+        world = eye + (cam * np.exp(candidate)) @ rot.T
+        outside = np.maximum(silhouette_sdf(sub, world, distances[others]), 0.0)
+        penalty = np.mean(outside ** 2)
+        if penalty < best - 1e-12:
+            best, offset = penalty, candidate
+    return offset
+
+
+def _subset(views, index):
+    """The ViewSet of the frames in `index` (list of ints)."""
+    return type(views)(views.rgb[index], views.mask[index], views.normal[index],
+                       views.has_normal[index], views.c2w[index], views.fov_x,
+                       [views.names[j] for j in index])
+
+
+def view_depths(views, vertices, faces, anchor_weight, distances):
     """Depth maps (n, h, w) and confidences (n, h, w) of all views with normal maps, anchored to
-    the mesh (vertices, faces); views without normals get the mesh's own depth at confidence 0.2."""
+    the mesh (vertices, faces) and rescaled to the other views' silhouettes; views without normals
+    get the mesh's own depth at confidence 0.2. distances (n, h, w) from silhouette_distance."""
     depths = np.full((views.n, views.h, views.w), np.inf)
     conf = np.zeros((views.n, views.h, views.w))
+    rng = np.random.default_rng(0)
     for k in range(views.n):
         anchor = rasterize(vertices, faces, views.c2w[k], views.fov_x, views.w, views.h).depth
         anchor = anchor.astype(np.float64)
@@ -230,6 +269,7 @@ def view_depths(views, vertices, faces, anchor_weight):
             normals_cam = views.normal[k] @ views.c2w[k][:3, :3]
             depths[k], conf[k] = integrate_normals(normals_cam, views.mask[k], anchor,
                                                    views.fov_x, anchor_weight)
+            depths[k] *= np.exp(_silhouette_scale(views, k, depths[k], conf[k], distances, rng))
         else:
             hit = np.isfinite(anchor) & views.mask[k]
             depths[k][hit], conf[k][hit] = anchor[hit], 0.2
@@ -333,6 +373,8 @@ def fit_fields(views, coarse, sparse: SparseGrid, preset="default", progress=Non
     message) is called after each round. See the module docstring for the method.
     """
     settings = _preset(preset)
+    if distances is None:
+        distances = np.stack([silhouette_distance(m) for m in views.mask])
     points = sparse.lattice()
     world = sparse.world(points)
     hull_sdf = silhouette_sdf(views, world, distances)
@@ -342,7 +384,8 @@ def fit_fields(views, coarse, sparse: SparseGrid, preset="default", progress=Non
     sdf = hull_sdf
     for r in range(settings["rounds"]):
         vertices, faces = _extract(points, sdf, sparse)
-        depths, conf = view_depths(views, vertices, faces, ANCHOR_FIRST if r == 0 else ANCHOR_LATER)
+        depths, conf = view_depths(views, vertices, faces, ANCHOR_FIRST if r == 0 else ANCHOR_LATER,
+                                   distances)
         last = r == settings["rounds"] - 1
         fused = fuse(views, world, depths, conf, hull_sdf, truncation, colours=last)
         sdf = fused[0] if last else fused
@@ -385,12 +428,14 @@ def fit_geometry(views, preset="default", progress=None, enhance_strength=0.9) -
 
     start = time.perf_counter()
     if enhance_strength > 0 and views.has_normal.any():
-        report("enhance", 0.0, "normal targets")
-        targets, weights = gather_target_normals(vertices, faces, views)
-        report("enhance", 0.5, "Nehab et al. 2005")
-        vertices = combine_positions_normals(vertices, faces, targets, weights,
-                                             lam=max(1.0 - enhance_strength, 1e-3),
-                                             iterations=settings["enhance_iterations"])
+        passes, iterations = settings["enhance"]
+        for p in range(passes):
+            # Fresh targets per pass: visibility and sampling follow the moved surface.
+            report("enhance", p / passes, f"Nehab et al. 2005, pass {p + 1} of {passes}")
+            targets, weights = gather_target_normals(vertices, faces, views)
+            vertices = combine_positions_normals(vertices, faces, targets, weights,
+                                                 lam=max(1.0 - enhance_strength, 1e-3),
+                                                 iterations=iterations)
     report("enhance", 1.0, f"{len(vertices)} vertices")
     timings["enhance"] = time.perf_counter() - start
     return dict(vertices=vertices, faces=faces, hull_vertices=hull_vertices, hull_faces=hull_faces,

@@ -25,6 +25,10 @@ class FieldHeads(nn.Module):
         self.sdf_mlp = _mlp(feature_dim, 1, cfg)
         self.colour_mlp = _mlp(feature_dim, 3, cfg)
         self.normal_mlp = _mlp(feature_dim, 3, cfg)
+        # Start the SDF near zero (both signs): a surface exists from the first step, so the
+        # rendering losses are active from the start.
+        nn.init.zeros_(self.sdf_mlp[-1].bias)
+        self.sdf_mlp[-1].weight.data.mul_(0.1)
 
     def sdf(self, feats: torch.Tensor) -> torch.Tensor:
         return torch.tanh(self.sdf_mlp(feats)[:, 0])

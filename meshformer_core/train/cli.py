@@ -28,7 +28,6 @@ def _add_train_flags(p) -> None:
             p.add_argument(flag, dest=f.name, action=argparse.BooleanOptionalAction, default=f.default)
         else:
             p.add_argument(flag, dest=f.name, type=_flag_type(f.type), default=f.default)
-    p.add_argument("--threads", type=int, default=0, help="torch CPU threads (0 = default)")
 
 
 def register(sub) -> None:
@@ -106,7 +105,7 @@ def cmd_train(args) -> int:
 
     from .trainer import TrainConfig, Trainer
 
-    if args.threads > 0:
+    if getattr(args, "threads", 0) > 0:  # `meshformer --threads N train` sets it before this
         torch.set_num_threads(args.threads)
     logging.basicConfig(level=logging.INFO, stream=sys.stderr,
                         format="%(asctime)s %(name)s %(levelname)s %(message)s")
@@ -127,4 +126,5 @@ def main(argv=None) -> int:
     """`python -m meshformer_core.train [train flags]` (for torchrun)."""
     parser = argparse.ArgumentParser(prog="python -m meshformer_core.train")
     _add_train_flags(parser)
+    parser.add_argument("--threads", type=int, default=0, help="torch CPU threads (0 = default)")
     return cmd_train(parser.parse_args(argv))

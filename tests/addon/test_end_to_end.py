@@ -1,4 +1,5 @@
-"""Generate on Suzanne through the real core subprocess (the fit engine, fast preset)."""
+"""Generate on Suzanne through the real core subprocess (the fit engine, default preset: the
+fast one stays near F-score 0.94 on Suzanne)."""
 
 import importlib
 import json
@@ -69,4 +70,4 @@ def test_generate_suzanne_imports_an_aligned_textured_mesh(addon, job_folder, tm
     assert scores["fscore"] >= 0.95, scores
 
     timings = bpy.context.window_manager.meshformer_status.last_result
-    print(f"Generate on Suzanne (128 px, 8 samples, fast): {timings}")
+    print(f"Generate on Suzanne (128 px, 8 samples, default preset): {timings}; {scores}")

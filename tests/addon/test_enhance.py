@@ -56,10 +56,14 @@ def test_enhance_in_place_lowers_the_normal_error_and_undo_restores_it(addon, jo
     _small_settings()
     bpy.ops.ed.undo_push(message="before enhance")
     assert bpy.ops.meshformer.enhance_selected() == {'FINISHED'}
+    # In the UI Blender pushes one undo step when an operator with the UNDO flag finishes; in
+    # background it does not, so the test pushes that step itself.
+    assert 'UNDO' in bpy.types.MESHFORMER_OT_enhance_selected.bl_options
+    bpy.ops.ed.undo_push(message="Enhance Selected")
     sphere = bpy.data.objects[name]
     enhanced = _positions(sphere)
     error_after = normal_error_degrees(sphere)
-    assert error_after < 0.7 * error_before, (error_before, error_after)
+    assert error_after < 0.25 * error_before, (error_before, error_after)
     assert len(bpy.data.objects) == 1
     # The enhancement moved the vertices a little, not the sphere.
     assert np.abs(enhanced - noisy).max() < 0.1
@@ -67,7 +71,7 @@ def test_enhance_in_place_lowers_the_normal_error_and_undo_restores_it(addon, jo
 
     bpy.ops.ed.undo()
     assert np.allclose(_positions(bpy.data.objects[name]), noisy)
-    bpy.ops.ed.redo()  # the enhancement was exactly one undo step
+    bpy.ops.ed.redo()
     assert np.allclose(_positions(bpy.data.objects[name]), enhanced)
 
 
@@ -77,5 +81,5 @@ def test_enhance_as_copy_keeps_the_original(api, job_folder):
     copy = api.enhance(sphere, in_place=False, resolution=128, samples=4)
     assert copy.name == f"{sphere.name}_enhanced" and copy.data is not sphere.data
     assert np.allclose(_positions(sphere), noisy)
-    assert normal_error_degrees(copy) < 0.7 * normal_error_degrees(sphere)
+    assert normal_error_degrees(copy) < 0.25 * normal_error_degrees(sphere)
     assert np.allclose(np.array(copy.matrix_world), np.array(sphere.matrix_world))

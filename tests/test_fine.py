@@ -1,0 +1,95 @@
+import numpy as np
+import pytest
+
+from meshformer_core import fine, layout
+from meshformer_core.coarse import Grid
+from meshformer_core.enhance import subdivide as midpoint_subdivide
+from meshformer_core.errors import InputError
+from meshformer_core.mesh import Mesh
+from meshformer_core.render import rasterize, render_view_set
+
+OCTAHEDRON_V = np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]], float)
+OCTAHEDRON_F = np.array([[0, 2, 4], [2, 1, 4], [1, 3, 4], [3, 0, 4],
+                         [2, 0, 5], [1, 2, 5], [3, 1, 5], [0, 3, 5]])
+
+
+def ellipsoid(times=4, axes=(0.45, 0.3, 0.25)):
+    """A closed ellipsoid mesh (outward faces) and its exact distance-ish residual function."""
+    v, f = midpoint_subdivide(OCTAHEDRON_V, OCTAHEDRON_F, times)
+    return np.asarray(axes) * v / np.linalg.norm(v, axis=1, keepdims=True), f
+
+
+def ellipsoid_error(points, axes=(0.45, 0.3, 0.25)):
+    """Approximate distance of points to the ellipsoid surface (first-order, accurate near it)."""
+    q = points / np.asarray(axes)
+    value = np.linalg.norm(q, axis=1) - 1.0
+    grad = q / np.asarray(axes) / np.linalg.norm(q, axis=1, keepdims=True)
+    return np.abs(value) / np.linalg.norm(grad, axis=1)
+
+
+def test_subdivide_keeps_a_band_around_the_hull_surface():
+    occupancy = np.zeros((10, 10, 10), dtype=bool)
+    occupancy[2:8, 2:8, 2:8] = True  # a 6^3 block: its inner 2^3 core is deeper than band 2
+    sparse = fine.subdivide(occupancy, Grid(np.zeros(3), 0.1, 10), factor=2, band=2)
+    coarse = np.unique(sparse.coords // 2, axis=0)
+    selected = np.zeros_like(occupancy)
+    selected[tuple(coarse.T)] = True
+    assert not selected[4:6, 4:6, 4:6].any() and selected[2:8, 2:8, 2].all()
+    assert selected[1, 2:8, 2:8].all() and not selected[0].any()
+    assert len(sparse.coords) == 8 * selected.sum()
+    assert sparse.grid.voxel_size == pytest.approx(0.05) and sparse.grid.resolution == 20
+    assert len(sparse.lattice()) == len(np.unique((sparse.coords[:, None] + fine.CORNERS).reshape(-1, 3), axis=0))
+
+
+def test_normal_integration_recovers_shape_and_corrects_a_biased_anchor():
+    v, f = ellipsoid(5)
+    views = render_view_set(Mesh(v, f), layout.standard_cameras()[:1], np.radians(30), 96, 96)
+    truth = rasterize(v, f, views.c2w[0], views.fov_x, 96, 96).depth.astype(float)
+    mask = views.mask[0]
+    normals_cam = views.normal[0] @ views.c2w[0][:3, :3]
+    bumpy = truth * (1.0 + 0.03 * np.sin(np.arange(96) / 3.0))[None, :]  # a wavy anchor
+    depth, conf = fine.integrate_normals(normals_cam, mask, bumpy, views.fov_x, 1e-3)
+    error = np.log(depth[mask]) - np.log(truth[mask])
+    assert np.abs(error - np.median(error)).mean() < 0.2 * np.abs(np.log(bumpy / truth)[mask]).mean()
+    assert np.all(np.isinf(depth[~mask])) and conf[mask].max() <= 1 and conf[~mask].max() == 0
+
+
+def test_taubin_smoothing_removes_noise_without_shrinking_and_floaters_are_dropped():
+    v, f = ellipsoid(4, axes=(0.4, 0.4, 0.4))
+    noisy = v * (1 + np.random.default_rng(0).normal(0, 0.01, (len(v), 1)))
+    smooth = fine.taubin_smooth(noisy, f, 10)
+    radius = np.linalg.norm(smooth, axis=1)
+    assert np.abs(radius - 0.4).std() < 0.5 * np.abs(np.linalg.norm(noisy, axis=1) - 0.4).std()
+    assert abs(radius.mean() - 0.4) < 0.004
+    tiny_v, tiny_f = ellipsoid(1, axes=(0.01, 0.01, 0.01))
+    both_v = np.concatenate([v, tiny_v + 1.0])
+    both_f = np.concatenate([f, tiny_f + len(v)])
+    kept_v, kept_f = fine.drop_small_components(both_v, both_f)
+    assert len(kept_v) == len(v) and np.array_equal(kept_f, f)
+
+
+def test_fit_geometry_beats_the_hull_on_an_ellipsoid():
+    v, f = ellipsoid(5)
+    views = render_view_set(Mesh(v, f), layout.standard_cameras(), np.radians(30), 96, 96)
+    stages = []
+    out = fine.fit_geometry(views, "fast", progress=lambda s, x, m="": stages.append(s))
+    assert [s for i, s in enumerate(stages) if i == 0 or stages[i - 1] != s] == \
+        ["coarse", "fine", "extract", "enhance"]
+    fit_error = ellipsoid_error(out["vertices"]).mean()
+    hull_error = ellipsoid_error(out["hull_vertices"]).mean()
+    assert fit_error < 0.006 and fit_error < 0.8 * hull_error
+    assert set(out["timings"]) == {"coarse", "fine", "extract", "enhance"}
+    # Closed and outward: every edge has two faces, the enclosed volume is positive.
+    edges = np.sort(out["faces"][:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
+    assert np.all(np.unique(edges, axis=0, return_counts=True)[1] == 2)
+    tri = out["vertices"][out["faces"]]
+    volume = np.einsum("ij,ij->i", tri[:, 0], np.cross(tri[:, 1], tri[:, 2])).sum() / 6
+    assert volume == pytest.approx(4 / 3 * np.pi * 0.45 * 0.3 * 0.25, rel=0.1)
+    assert out["fields"].colour.shape == (len(out["fields"].points), 3)
+
+
+def test_bad_preset_is_an_input_error():
+    v, f = ellipsoid(2)
+    views = render_view_set(Mesh(v, f), layout.standard_cameras(), np.radians(30), 32, 32)
+    with pytest.raises(InputError, match="preset"):
+        fine.fit_geometry(views, "ultra")
