@@ -1,4 +1,5 @@
-"""Generate, Enhance Selected and Cancel: a thin layer over `workflow`'s step generators.
+"""Generate, Enhance Selected, Create Environment and Cancel: a thin layer over step
+generators (`workflow`'s and `environment.create_steps`).
 
 In the UI the operators are modal: a timer advances the generator one step per tick (one
 rendered image, or whatever events the core has written), the progress bar follows, and Esc or
@@ -7,10 +8,12 @@ Cancel closes the generator, which kills the core and removes the job folder. In
 which runs the same generator blocking and prints progress. Both push one undo step on success.
 """
 
+import sys
+
 import bpy
 
-from . import workflow
-from .runner import JobError
+from . import environment, preferences, workflow
+from .runner import JobError, Progress
 
 TIMER_SECONDS = 0.1
 
@@ -27,8 +30,8 @@ def _redraw(context):
 
 
 class _RunsSteps:
-    """Shared by the operators that run a workflow: subclasses give `make_steps` and
-    `success_message`."""
+    """Shared by the operators that run step generators: subclasses give `make_steps(context,
+    poll_timeout)` and `finish(context, result)`, which returns the success message."""
 
     bl_options = {'REGISTER', 'UNDO'}
 
@@ -59,7 +62,7 @@ class _RunsSteps:
             self.report({'ERROR'}, report_text(error))
             return {'CANCELLED'}
         status.running, status.cancel_requested = True, False
-        status.show(workflow.Progress("start", 0.0, ""))
+        status.show(Progress("start", 0.0, ""))
         self._timer = context.window_manager.event_timer_add(TIMER_SECONDS, window=context.window)
         context.window_manager.modal_handler_add(self)
         return {'RUNNING_MODAL'}
@@ -97,11 +100,16 @@ class _RunsSteps:
         _redraw(context)
 
     def _succeeded(self, context, result):
-        status = context.window_manager.meshformer_status
-        status.last_result = f"{result.object.name}: {result.timing_text()}"
-        status.show(workflow.Progress("done", 1.0, ""))
-        self.report({'INFO'}, f"MeshFormer: {status.last_result}")
+        message = self.finish(context, result)
+        context.window_manager.meshformer_status.show(Progress("done", 1.0, ""))
+        self.report({'INFO'}, f"MeshFormer: {message}")
         return {'FINISHED'}
+
+
+def _show_result(context, result):
+    status = context.window_manager.meshformer_status
+    status.last_result = f"{result.object.name}: {result.timing_text()}"
+    return status.last_result
 
 
 class MESHFORMER_OT_generate(_RunsSteps, bpy.types.Operator):
@@ -126,6 +134,9 @@ class MESHFORMER_OT_generate(_RunsSteps, bpy.types.Operator):
         return workflow.generate_steps(objects, settings.generate_options(), views, zero123pp,
                                        poll_timeout)
 
+    def finish(self, context, result):
+        return _show_result(context, result)
+
 
 class MESHFORMER_OT_enhance_selected(_RunsSteps, bpy.types.Operator):
     """Sharpen the active mesh's geometry with the normals of its six views (its normal maps
@@ -137,6 +148,36 @@ class MESHFORMER_OT_enhance_selected(_RunsSteps, bpy.types.Operator):
     def make_steps(self, context, poll_timeout):
         return workflow.enhance_steps(context.active_object,
                                       context.scene.meshformer.enhance_options(), poll_timeout)
+
+    def finish(self, context, result):
+        return _show_result(context, result)
+
+
+class MESHFORMER_OT_create_environment(_RunsSteps, bpy.types.Operator):
+    """Create a Python environment for the core in this extension's user folder and install the
+    core's packages into it with pip (needs online access; takes minutes)"""
+
+    bl_idname = "meshformer.create_environment"
+    bl_label = "Create Environment"
+    bl_options = {'REGISTER'}
+
+    @classmethod
+    def poll(cls, context):
+        if not bpy.app.online_access:
+            cls.poll_message_set("Online access is disabled (Preferences > System > Network)")
+            return False
+        return super().poll(context)
+
+    def make_steps(self, context, poll_timeout):
+        return environment.create_steps(sys.executable, preferences.environment_folder(),
+                                        poll_timeout)
+
+    def finish(self, context, python):
+        prefs = preferences.get_preferences(context)
+        if prefs:
+            prefs.core_python = ""
+            prefs.environment_report = f"Environment created: {python}"
+        return f"environment created: {python}"
 
 
 class MESHFORMER_OT_cancel(bpy.types.Operator):
@@ -154,4 +195,5 @@ class MESHFORMER_OT_cancel(bpy.types.Operator):
         return {'FINISHED'}
 
 
-CLASSES = (MESHFORMER_OT_generate, MESHFORMER_OT_enhance_selected, MESHFORMER_OT_cancel)
+CLASSES = (MESHFORMER_OT_generate, MESHFORMER_OT_enhance_selected,
+           MESHFORMER_OT_create_environment, MESHFORMER_OT_cancel)

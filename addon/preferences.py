@@ -1,15 +1,15 @@
 """Add-on preferences: the core's Python interpreter, the network weights, the job folder, the
-render device; and the two environment buttons (Check environment, Create environment)."""
+render device; Check Environment (here) and Create Environment (operators.py, as it runs for
+minutes)."""
 
 import os
 import shutil
-import sys
 import tempfile
 
 import bpy
 
 from . import environment
-from .runner import EXTENSION_ROOT
+from .runner import EXTENSION_ROOT, JobError, resolve_interpreter
 
 # The extension's package (`bl_ext.<repo>.meshformer`): this module is `<package>.addon.preferences`.
 ADDON_PACKAGE = __package__.rpartition(".")[0]
@@ -92,40 +92,13 @@ class MESHFORMER_OT_check_environment(bpy.types.Operator):
 
     def execute(self, context):
         prefs = get_preferences(context)
-        ok, text = environment.doctor(core_python(context))
+        try:
+            ok, text = environment.doctor(resolve_interpreter(core_python(context)))
+        except JobError as error:
+            ok, text = False, str(error)
         if prefs:
             prefs.environment_report = text
         self.report({'INFO'} if ok else {'WARNING'}, text.splitlines()[0] if text else "no answer")
-        return {'FINISHED'}
-
-
-class MESHFORMER_OT_create_environment(bpy.types.Operator):
-    """Create a Python environment for the core in this extension's user folder and install the
-    core's packages into it (needs online access)"""
-
-    bl_idname = "meshformer.create_environment"
-    bl_label = "Create Environment"
-
-    @classmethod
-    def poll(cls, context):
-        if not bpy.app.online_access:
-            cls.poll_message_set("Online access is disabled (Preferences > System > Network)")
-            return False
-        return True
-
-    def execute(self, context):
-        folder = environment_folder()
-        for command in environment.create_commands(sys.executable, folder):
-            print("meshformer:", " ".join(command))
-            ok, output = environment.run(command, timeout=3600)
-            if not ok:
-                self.report({'ERROR'}, f"Creating the environment failed: {output[-300:]}")
-                return {'CANCELLED'}
-        prefs = get_preferences(context)
-        if prefs:
-            prefs.core_python = ""
-            prefs.environment_report = f"Environment created: {environment.venv_python(folder)}"
-        self.report({'INFO'}, f"Environment created in {folder}")
         return {'FINISHED'}
 
 
@@ -159,7 +132,7 @@ class MeshFormerPreferences(bpy.types.AddonPreferences):
             column.label(text=f"Using: {default_python()}", icon='INFO')
         row = column.row()
         row.operator(MESHFORMER_OT_check_environment.bl_idname, icon='CHECKMARK')
-        row.operator(MESHFORMER_OT_create_environment.bl_idname, icon='CONSOLE')
+        row.operator("meshformer.create_environment", icon='CONSOLE')
         for line in self.environment_report.splitlines():
             column.label(text=line)
         column.separator()
@@ -170,5 +143,4 @@ class MeshFormerPreferences(bpy.types.AddonPreferences):
         column.prop(self, "render_device")
 
 
-CLASSES = (MESHFORMER_OT_check_environment, MESHFORMER_OT_create_environment,
-           MeshFormerPreferences)
+CLASSES = (MESHFORMER_OT_check_environment, MeshFormerPreferences)

@@ -38,7 +38,7 @@ class MeshFormerSettings(bpy.types.PropertyGroup):
     texture_size: bpy.props.EnumProperty(
         name="Texture Size", default='1024',
         items=tuple((str(size), str(size), f"{size} x {size} pixel textures")
-                    for size in (512, 1024, 2048, 4096)))
+                    for size in (256, 512, 1024, 2048, 4096)))
     enhance: bpy.props.BoolProperty(name="Enhance Geometry", default=True,
                                     description="Normal-guided geometry enhancement")
     enhance_strength: bpy.props.FloatProperty(

@@ -5,7 +5,8 @@ advances it from a timer. Closing a generator early (Cancel, Esc, Ctrl-C) kills 
 process and removes the job folder; so does any failure.
 
 Each `*_steps` function checks its inputs and the interpreter first and raises `JobError` before
-anything starts, then returns the generator."""
+anything starts, then returns the generator. Its `poll_timeout` is how long one step may wait for
+the core's next event: 0 in a modal operator, so that a timer tick never blocks the UI."""
 
 import os
 import shutil
@@ -138,7 +139,7 @@ def _check_options(options):
 
 
 def reconstruct_steps(objects=None, out_dir=None, options=None, views=None, zero123pp=None,
-                      poll_timeout=0.25, shares=GENERATE_SHARES):
+                      poll_timeout=0.25):
     """Render `objects` (or take the view-set folder `views`, or the Zero123++ grid images
     `zero123pp` = (rgb, normal)) and run `meshformer reconstruct` into `out_dir`. Returns the
     step generator; its result is a `Result` with object None."""
@@ -159,13 +160,13 @@ def reconstruct_steps(objects=None, out_dir=None, options=None, views=None, zero
                 views_dir = os.path.join(work, "views")
                 started = time.perf_counter()
                 yield from _scaled(render_steps(objects, views_dir, _render_options(options)),
-                                   "render", 0.0, shares["render"])
+                                   "render", 0.0, GENERATE_SHARES["render"])
                 timings["render"] = time.perf_counter() - started
             process = CoreProcess(process_python,
                                   _reconstruct_args(options, views_dir, out_dir, zero123pp))
             started = time.perf_counter()
-            outputs = yield from _core_steps(process, shares["render"], shares["core"],
-                                             poll_timeout)
+            outputs = yield from _core_steps(process, GENERATE_SHARES["render"],
+                                             GENERATE_SHARES["core"], poll_timeout)
             timings["core"] = time.perf_counter() - started
         finally:
             if work:

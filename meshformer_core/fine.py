@@ -54,7 +54,9 @@ ROBUST_ROUNDS = 2          # re-weighted solves of the normal integration
 ROBUST_SCALE = 0.003      # log-depth residual at which a pixel pair's weight halves
 CUT_WEIGHT = 1e-4         # weight factor of pixel pairs across an anchor depth jump
 SCALE_SAMPLES = 4000       # pixels per view that judge its depth scale against the silhouettes
+SCALE_ROUNDS = 1           # rounds whose depth maps are rescaled to the silhouettes
 SCALE_MIN_CONF = 0.5       # |cos| between normal and ray of the pixels that judge the scale
+SCALE_SLACK_PIXELS = 1.0   # distance outside a cone (pixels) that the scale search forgives
 SCALE_OFFSETS = np.linspace(-0.1, 0.1, 41)  # log-depth offsets tried (+-10%)
 MIN_COMPONENT = 0.02      # connected components under this share of the faces are floaters
 
@@ -238,14 +240,19 @@ def _silhouette_scale(views, k, depth, conf, distances, rng):
     cam = rays * depth[pixels[:, 0], pixels[:, 1], None]
     rot, eye = views.c2w[k][:3, :3], views.c2w[k][:3, 3]
     sub = _subset(views, others)
-    best, offset = np.inf, 0.0
+    # Within a pixel of a cone counts as inside: the masks are only known to a pixel.
+    slack = SCALE_SLACK_PIXELS * depth[pixels[:, 0], pixels[:, 1]] / focal_length(views.fov_x, views.w)
+    penalties = []
     for candidate in SCALE_OFFSETS:
         world = eye + (cam * np.exp(candidate)) @ rot.T
-        outside = np.maximum(silhouette_sdf(sub, world, distances[others]), 0.0)
-        penalty = np.mean(outside ** 2)
-        if penalty < best - 1e-12:
-            best, offset = penalty, candidate
-    return offset
+        outside = np.maximum(silhouette_sdf(sub, world, distances[others]) - slack, 0.0)
+        penalties.append(np.mean(outside ** 2))
+    # Pushed deeper, a surface stays inside the cones until it leaves through the far side, so the
+    # penalty is flat beyond the right offset: take the smallest offset that reaches the minimum
+    # (within the silhouettes' pixel noise), i.e. the least push back that the masks demand.
+    penalties = np.array(penalties)
+    near_best = penalties <= 1.5 * penalties.min() + 1e-12
+    return float(SCALE_OFFSETS[near_best].min())
 
 
 def _subset(views, index):
@@ -255,9 +262,9 @@ def _subset(views, index):
                        [views.names[j] for j in index])
 
 
-def view_depths(views, vertices, faces, anchor_weight, distances):
+def view_depths(views, vertices, faces, anchor_weight, distances, rescale=True):
     """Depth maps (n, h, w) and confidences (n, h, w) of all views with normal maps, anchored to
-    the mesh (vertices, faces) and rescaled to the other views' silhouettes; views without normals
+    the mesh (vertices, faces) and (with `rescale`) rescaled to the other views' silhouettes; views without normals
     get the mesh's own depth at confidence 0.2. distances (n, h, w) from silhouette_distance."""
     depths = np.full((views.n, views.h, views.w), np.inf)
     conf = np.zeros((views.n, views.h, views.w))
@@ -269,7 +276,8 @@ def view_depths(views, vertices, faces, anchor_weight, distances):
             normals_cam = views.normal[k] @ views.c2w[k][:3, :3]
             depths[k], conf[k] = integrate_normals(normals_cam, views.mask[k], anchor,
                                                    views.fov_x, anchor_weight)
-            depths[k] *= np.exp(_silhouette_scale(views, k, depths[k], conf[k], distances, rng))
+            if rescale:
+                depths[k] *= np.exp(_silhouette_scale(views, k, depths[k], conf[k], distances, rng))
         else:
             hit = np.isfinite(anchor) & views.mask[k]
             depths[k][hit], conf[k][hit] = anchor[hit], 0.2
@@ -385,7 +393,7 @@ def fit_fields(views, coarse, sparse: SparseGrid, preset="default", progress=Non
     for r in range(settings["rounds"]):
         vertices, faces = _extract(points, sdf, sparse)
         depths, conf = view_depths(views, vertices, faces, ANCHOR_FIRST if r == 0 else ANCHOR_LATER,
-                                   distances)
+                                   distances, rescale=r < SCALE_ROUNDS)
         last = r == settings["rounds"] - 1
         fused = fuse(views, world, depths, conf, hull_sdf, truncation, colours=last)
         sdf = fused[0] if last else fused

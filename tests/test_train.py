@@ -118,9 +118,14 @@ def test_surface_point_gradient_matches_finite_differences():
 def test_few_steps_overfit_two_procedural_shapes(data_dir, tmp_path):
     trainer = Trainer(_config(data_dir, tmp_path / "run", batch_size=2, max_steps=25, lr=5e-3))
     trainer.run()
-    losses = [r["loss"] for r in _train_records(tmp_path / "run")]
-    assert len(losses) == 25
-    assert np.mean(losses[-3:]) < 0.6 * np.mean(losses[:3]), losses
+    records = _train_records(tmp_path / "run")
+    assert len(records) == 25
+
+    def drop(term):
+        first, last = (np.mean([r[term] for r in part]) for part in (records[:3], records[-3:]))
+        return 1 - last / first
+
+    assert drop("loss") > 0.2 and drop("sdf") > 0.4 and drop("occupancy") > 0.4, records[-1]
 
 
 def test_resume_continues_bit_for_bit(data_dir, tmp_path):
@@ -242,7 +247,7 @@ def test_run_network_plumbing_from_a_checkpoint(data_dir, tmp_path, monkeypatch)
     out = inference.run_network(views, str(tmp_path / "run" / "checkpoint.pt"),
                                 progress=lambda s, f, m: stages.append(s), texture_size=64)
     radius = np.linalg.norm(out["vertices"], axis=1)
-    assert len(out["faces"]) > 100 and np.abs(radius - 0.3).max() < 0.02
+    assert len(out["faces"]) > 100 and np.abs(radius - 0.3).max() < 0.04  # lattice step 1/16
     radial = out["vertices"] / radius[:, None]
     assert np.all(np.sum(out["vertex_normals"] * radial, axis=1) > 0.999)
     assert np.allclose(out["vertex_colors"], 0.25)

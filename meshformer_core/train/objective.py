@@ -20,7 +20,7 @@ from torch import nn
 from meshformer_core.model.meshformer import MeshFormer
 
 from .losses import LossWeights, occupancy_target, total_loss
-from .surface import extract_surface, paint, surface_hits
+from .surface import SurfaceHits, extract_surface, paint, surface_hits
 
 WHITE = (1.0, 1.0, 1.0)
 ZERO = (0.0, 0.0, 0.0)
@@ -97,19 +97,18 @@ class TrainingModule(nn.Module):
         pred_rgb, pred_nrm = [], []
         c2w = s["c2w"][0].double().cpu().numpy()
         fov = float(s["fov_x"][0])
+        zeros = torch.zeros(0, dtype=torch.long, device=sdf.device)
         for k in range(len(c2w)):
             if len(faces):
                 hits = surface_hits(vertices, faces, c2w[k], fov, res, res)
-                f = model.query(feats, hits.points.to(feats.feats.dtype),
-                                torch.zeros(len(hits.points), dtype=torch.long, device=sdf.device),
+                f = model.query(feats, hits.points.to(feats.feats.dtype), zeros.new_zeros(len(hits.points)),
                                 center, half)
                 colour, normal = model.heads.colour(f).float(), model.heads.normal(f).float()
-            else:
-                hits = None
-            pred_rgb.append(paint(hits, colour, WHITE, res, res) if hits else
-                            torch.ones(3, res, res, device=sdf.device))
-            pred_nrm.append(paint(hits, normal, ZERO, res, res) if hits else
-                            torch.zeros(3, res, res, device=sdf.device))
+            else:  # no surface yet: empty renders (background only, no gradient)
+                hits = SurfaceHits(zeros, vertices.new_zeros(0, 3))
+                colour = normal = vertices.new_zeros(0, 3)
+            pred_rgb.append(paint(hits, colour, WHITE, res, res))
+            pred_nrm.append(paint(hits, normal, ZERO, res, res))
         pred_rgb, pred_nrm = torch.stack(pred_rgb), torch.stack(pred_nrm)
         terms = {"colour_mse": F.mse_loss(pred_rgb, gt_rgb), "normal_mse": F.mse_loss(pred_nrm, gt_nrm)}
         if self.perceptual is not None:

@@ -53,7 +53,7 @@ class _Panel:
         self.y0, self.y1 = lo - pad, hi + pad
         l, t, r, b = box
         draw.rectangle(box, outline=(0, 0, 0))
-        draw.text((l + 4, t + 2), title, fill=(0, 0, 0))
+        draw.text((l, t - 14), title, fill=(0, 0, 0))
         for v in (self.y0, self.y1):
             label = f"{10 ** v:.3g}" if log else f"{v:.3g}"
             draw.text((l - 44, self.py(10 ** v if log else v) - 6), label, fill=(80, 80, 80))
@@ -96,14 +96,14 @@ def plot_run(run_dir, out_path=None) -> Path:
     terms = [t for t in TERMS if t in train[0]]
     k = max(1, len(train) // 50)
     series = {t: _smooth(np.array([r[t] for r in train], dtype=float), k) for t in terms}
-    panel = _Panel(draw, (60, 20, 420, 260), steps, [v for s in series.values() for v in s],
-                   "training loss terms (unweighted; total = weighted sum)", log=True)
+    panel = _Panel(draw, (60, 30, 420, 260), steps, [v for s in series.values() for v in s],
+                   "training losses (terms unweighted; loss = weighted sum)", log=True)
     for i, t in enumerate(terms):
         panel.line(steps, series[t], COLOURS[i % len(COLOURS)])
         draw.text((70 + 80 * (i % 4), 265 + 14 * (i // 4)), t, fill=COLOURS[i % len(COLOURS)])
     if evals:
         es = [r["step"] for r in evals]
-        for j, (name, box) in enumerate((("fscore", (500, 20, 680, 260)), ("chamfer", (740, 20, 890, 260)))):
+        for j, (name, box) in enumerate((("fscore", (500, 30, 680, 260)), ("chamfer", (740, 30, 890, 260)))):
             hull = evals[-1]["visual_hull"][name]
             vals = [r[name] for r in evals]
             p = _Panel(draw, box, es, vals + [hull], f"held-out {name}")

@@ -20,7 +20,7 @@ def _core_metrics(pred, gt, tmp_path):
     """DESIGN.md's metrics of the two objects' world-space meshes, by `meshformer evaluate`."""
     exchange = importlib.import_module(f"{PACKAGE}.addon.mesh_exchange")
     preferences = importlib.import_module(f"{PACKAGE}.addon.preferences")
-    environment = importlib.import_module(f"{PACKAGE}.addon.environment")
+    runner = importlib.import_module(f"{PACKAGE}.addon.runner")
     paths = []
     for obj, name in ((pred, "pred.obj"), (gt, "gt.obj")):
         paths.append(str(tmp_path / name))
@@ -28,7 +28,7 @@ def _core_metrics(pred, gt, tmp_path):
     done = subprocess.run([preferences.core_python(), "-m", "meshformer_core", "evaluate",
                            *paths, "--samples", "20000", "--no-colour"],
                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                          env=environment.core_environment(), timeout=300)
+                          env=runner.core_environment(), timeout=300)
     assert done.returncode == 0, done.stderr[-2000:]
     return json.loads(done.stdout)
 
@@ -40,6 +40,7 @@ def test_generate_suzanne_imports_an_aligned_textured_mesh(addon, job_folder, tm
     settings = bpy.context.scene.meshformer
     settings.resolution, settings.samples = 128, 8
     settings.preset, settings.texture_size = "default", "512"
+    bpy.ops.ed.undo_push(message="before Generate")
     assert bpy.ops.meshformer.generate() == {'FINISHED'}
 
     result = bpy.data.objects["Suzanne_meshformer"]
@@ -71,3 +72,36 @@ def test_generate_suzanne_imports_an_aligned_textured_mesh(addon, job_folder, tm
 
     timings = bpy.context.window_manager.meshformer_status.last_result
     print(f"Generate on Suzanne (128 px, 8 samples, default preset): {timings}; {scores}")
+
+    # One undo step removes the whole result (the UI pushes it when the operator finishes; in
+    # background Blender does not, so the test does).
+    bpy.ops.ed.undo_push(message="Generate")
+    bpy.ops.ed.undo()
+    assert sorted(obj.name for obj in bpy.data.objects) == ["Suzanne"]
+    assert "MeshFormer" not in bpy.data.collections
+    assert not [image for image in bpy.data.images if image.name.startswith("Suzanne_meshformer")]
+
+
+def test_generate_from_a_view_set_folder(api, job_folder, tmp_path):
+    """The panel's View Set input: the result lands where the rendered object was."""
+    suzanne = add_suzanne(location=(1.0, 2.0, -0.5))
+    views = tmp_path / "chair_views"
+    api.render_views([suzanne], str(views), resolution=96, samples=4)
+    settings = bpy.context.scene.meshformer
+    settings.input_source, settings.view_set_folder = 'VIEW_SET', str(views)
+    settings.preset, settings.texture_size, settings.pack_images = "fast", "256", False
+    assert bpy.ops.meshformer.generate() == {'FINISHED'}
+    result = bpy.data.objects["chair_views_meshformer"]
+    exchange = importlib.import_module(f"{PACKAGE}.addon.mesh_exchange")
+    source_vertices, _ = exchange.world_triangles(suzanne)
+    result_vertices, _ = exchange.world_triangles(result)
+    source_box = source_vertices.min(axis=0), source_vertices.max(axis=0)
+    result_box = result_vertices.min(axis=0), result_vertices.max(axis=0)
+    # Within 5% of the size (thin ear tips come out a little short at 96 px, fast preset); the
+    # source sits 2.3 m from the origin.
+    for source_corner, result_corner in zip(source_box, result_box):
+        assert abs(source_corner - result_corner).max() < 0.12
+    # External images: they stay as files in the run's output folder.
+    albedo = result.active_material.node_tree.nodes["Image Texture"].image
+    assert albedo.packed_file is None and os.path.isfile(bpy.path.abspath(albedo.filepath))
+    assert str(job_folder) in bpy.path.abspath(albedo.filepath)
