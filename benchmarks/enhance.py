@@ -8,14 +8,19 @@ vertices, and the CPU time (median of 5 runs, one thread). Run:
 `OMP_NUM_THREADS=1 python benchmarks/enhance.py`.
 """
 
+import contextlib
 import os
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")  # before numpy/scipy load their thread pools
 
+import sys  # noqa: E402
 import time  # noqa: E402
 
 import numpy as np  # noqa: E402
 import trimesh  # noqa: E402
+
+REPO_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, REPO_ROOT)  # run as a script from anywhere
 
 from meshformer_core.enhance import combine_positions_normals  # noqa: E402
 from meshformer_core.mesh import vertex_normals  # noqa: E402
@@ -32,6 +37,20 @@ def bumpy_sphere(subdivisions=6):
 
 def angles_deg(a, b):
     return np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", a, b), -1.0, 1.0)))
+
+
+@contextlib.contextmanager
+def quiet_stdout():
+    """Silence file descriptor 1 (the reference's C++ code prints its progress there)."""
+    sys.stdout.flush()
+    saved = os.dup(1)
+    with open(os.devnull, "w") as null:
+        os.dup2(null.fileno(), 1)
+        try:
+            yield
+        finally:
+            os.dup2(saved, 1)
+            os.close(saved)
 
 
 def median_time(fn, repeats=5):
@@ -55,8 +74,9 @@ def main():
     for lam in (0.1, 0.3):
         t, ours = median_time(lambda: combine_positions_normals(noisy, faces, clean_normals, lam=lam))
         rows.append((f"ours lam={lam}", t, ours))
-        t, ref = median_time(lambda: process_ndarray(
-            noisy.astype(np.float32), faces, clean_normals.astype(np.float32), llambda=lam))
+        with quiet_stdout():
+            t, ref = median_time(lambda: process_ndarray(
+                noisy.astype(np.float32), faces, clean_normals.astype(np.float32), llambda=lam))
         rows.append((f"reference lam={lam}", t, np.asarray(ref, dtype=np.float64)))
     print(f"bumpy sphere: {len(clean)} vertices, {len(faces)} faces, noise sigma = 0.5 edge")
     print(f"{'method':<22}{'mean angle':>11}{'<5 deg':>9}{'RMS dist/edge':>15}{'CPU s':>8}")

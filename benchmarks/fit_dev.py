@@ -9,17 +9,21 @@ visual hull and the fitted mesh. Prints one table; usage:
 
 import argparse
 import os
+import sys
 import time
 
 import numpy as np
 
-from meshformer_core import fine, layout
-from meshformer_core.mesh import Mesh
-from meshformer_core.mesh_io import load_mesh
-from meshformer_core.metrics import evaluate
-from meshformer_core.render import render_view_set
+REPO_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, REPO_ROOT)  # run as a script from anywhere
 
-DEFAULT_DIR = os.path.join(os.path.dirname(__file__), "..", "..", "shared", "data", "meshes")
+from meshformer_core import fine, layout  # noqa: E402
+from meshformer_core.mesh import Mesh  # noqa: E402
+from meshformer_core.mesh_io import load_mesh  # noqa: E402
+from meshformer_core.metrics import evaluate  # noqa: E402
+from meshformer_core.render import render_view_set  # noqa: E402
+
+DEFAULT_DIR = os.path.join(REPO_ROOT, "..", "shared", "data", "meshes")
 
 
 def normalised(mesh: Mesh) -> Mesh:

@@ -114,7 +114,8 @@ def combine_positions_normals(vertices, faces, target_normals, weights=None, lam
 def subdivide(vertices, faces, times=1):
     """Midpoint subdivision: each triangle into 4, `times` times (positions unchanged in shape).
 
-    vertices (n, 3), faces (m, 3) -> (n', 3) float64, (4^times m, 3) int64; the original vertices
+    vertices (n, d) (positions, optionally with extra coordinates such as UVs), faces (m, 3) ->
+    (n', d) float64, (4^times m, 3) int64; the original vertices
     keep their indices, orientation is preserved.
     """
     v = np.asarray(vertices, dtype=np.float64)

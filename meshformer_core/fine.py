@@ -8,7 +8,9 @@ views in rounds; each round
   2. integrates each view's normal map into a depth map: a least-squares fit of log-depth whose
      differences between neighbouring pixels are those of the plane of their mean normal (exact
      for planes under perspective), softly anchored to the rendered depth, with neighbour pairs at
-     grazing normals or depth jumps of the anchor down-weighted (they straddle occluding contours),
+     grazing normals or depth jumps of the anchor down-weighted (they straddle occluding contours);
+     then rescales the map about its camera (one log-depth offset, a 1-D search) so that its
+     points fall inside the other views' silhouette cones (the hull anchor sits too near),
   3. fuses the depth maps into the lattice as a truncated SDF (weighted by the viewing cosine);
      points no view observes keep the hull's SDF, and the result is intersected with the hull, so
      that everything outside a mask is carved.
@@ -50,13 +52,9 @@ ANCHOR_FIRST = 2e-3       # anchor weight per pixel to the hull depth (loose: th
 ANCHOR_LATER = 2e-2       # ... to the fused surface of the previous round
 GRAZING = 0.25            # |cos| between ray and normal below which a pixel pair loses weight
 DEPTH_JUMP = 0.02         # log-depth step of the anchor between neighbours that marks a contour
-ROBUST_ROUNDS = 2          # re-weighted solves of the normal integration
-ROBUST_SCALE = 0.003      # log-depth residual at which a pixel pair's weight halves
 CUT_WEIGHT = 1e-4         # weight factor of pixel pairs across an anchor depth jump
-SCALE_SAMPLES = 4000       # pixels per view that judge its depth scale against the silhouettes
-SCALE_ROUNDS = 1           # rounds whose depth maps are rescaled to the silhouettes
-SCALE_MIN_CONF = 0.5       # |cos| between normal and ray of the pixels that judge the scale
-SCALE_SLACK_PIXELS = 1.0   # distance outside a cone (pixels) that the scale search forgives
+SCALE_SAMPLES = 4000      # pixels per view that judge its depth scale against the silhouettes
+SCALE_SLACK_PIXELS = 1.0  # distance outside a cone (pixels) that the scale search forgives
 SCALE_OFFSETS = np.linspace(-0.1, 0.1, 41)  # log-depth offsets tried (+-10%)
 MIN_COMPONENT = 0.02      # connected components under this share of the faces are floaters
 
@@ -178,12 +176,6 @@ def _fill_anchor(anchor: np.ndarray, mask: np.ndarray):
     return logs[tuple(nearest)], np.where(valid, 1.0, 0.01)
 
 
-def _robust(residual):
-    """Cauchy weights (q,) of the pair residuals in log depth: pairs that the solution has to break
-    (depth discontinuities the anchor did not show) lose their pull in the next solve."""
-    return 1.0 / (1.0 + (residual / ROBUST_SCALE) ** 2)
-
-
 def _solve_log_depth(diff, weight, step, mu, target, x0):
     """argmin_x sum weight (diff x - step)^2 + sum mu (x - target)^2, by preconditioned CG."""
     lhs = (diff.T @ sp.diags(weight) @ diff + sp.diags(mu)).tocsr()
@@ -215,26 +207,23 @@ def integrate_normals(normals_cam, mask, anchor, fov_x, anchor_weight):
                           (np.concatenate([np.arange(len(a))] * 2),
                            np.concatenate([index[a], index[b]]))), shape=(len(a), n))
     mu = anchor_weight * anchor_conf.reshape(-1)[pixels]
-    x = anchor_log[pixels]
-    for _ in range(ROBUST_ROUNDS + 1):
-        x = _solve_log_depth(diff, weight * _robust(diff @ x - step), step, mu, anchor_log[pixels], x)
+    x = _solve_log_depth(diff, weight, step, mu, anchor_log[pixels], anchor_log[pixels])
     depth = np.full(h * w, np.inf)
     depth[pixels] = np.exp(x)
     cos = np.clip(-np.einsum("ij,ij->i", normals, rays) / np.linalg.norm(rays, axis=1), 0, 1)
     return depth.reshape(h, w), np.where(mask.reshape(-1), cos, 0.0).reshape(h, w)
 
 
-def _silhouette_scale(views, k, depth, conf, distances, rng):
+def _silhouette_scale(views, k, depth, distances, rng):
     """Log-depth offset (scalar) of view k's depth map (h, w) that best fits the other views'
     silhouettes. Integrated normals fix a view's surface up to a scale about its camera centre;
     anchored to a hull that bulges towards the cameras it comes out too near. Scaling it moves its
     points across the other views' masks, and only the right scale keeps them all inside: the
-    offset minimising the mean squared distance outside the other cones (a 1-D search) is taken.
-    Grazing pixels (confidence conf (h, w) below SCALE_MIN_CONF) integrate poorly and do not vote."""
+    offset minimising the mean squared distance outside the other cones (a 1-D search) is taken."""
     others = [j for j in range(views.n) if j != k]
-    pixels = np.argwhere(views.mask[k] & (conf >= SCALE_MIN_CONF))
-    if not others or len(pixels) == 0:
+    if not others:
         return 0.0
+    pixels = np.argwhere(views.mask[k])
     pixels = pixels[rng.choice(len(pixels), min(len(pixels), SCALE_SAMPLES), replace=False)]
     rays = camera_rays(views.fov_x, views.w, views.h)[pixels[:, 0], pixels[:, 1]]
     cam = rays * depth[pixels[:, 0], pixels[:, 1], None]
@@ -262,9 +251,9 @@ def _subset(views, index):
                        [views.names[j] for j in index])
 
 
-def view_depths(views, vertices, faces, anchor_weight, distances, rescale=True):
+def view_depths(views, vertices, faces, anchor_weight, distances):
     """Depth maps (n, h, w) and confidences (n, h, w) of all views with normal maps, anchored to
-    the mesh (vertices, faces) and (with `rescale`) rescaled to the other views' silhouettes; views without normals
+    the mesh (vertices, faces) and rescaled to the other views' silhouettes; views without normals
     get the mesh's own depth at confidence 0.2. distances (n, h, w) from silhouette_distance."""
     depths = np.full((views.n, views.h, views.w), np.inf)
     conf = np.zeros((views.n, views.h, views.w))
@@ -276,8 +265,7 @@ def view_depths(views, vertices, faces, anchor_weight, distances, rescale=True):
             normals_cam = views.normal[k] @ views.c2w[k][:3, :3]
             depths[k], conf[k] = integrate_normals(normals_cam, views.mask[k], anchor,
                                                    views.fov_x, anchor_weight)
-            if rescale:
-                depths[k] *= np.exp(_silhouette_scale(views, k, depths[k], conf[k], distances, rng))
+            depths[k] *= np.exp(_silhouette_scale(views, k, depths[k], distances, rng))
         else:
             hit = np.isfinite(anchor) & views.mask[k]
             depths[k][hit], conf[k][hit] = anchor[hit], 0.2
@@ -393,7 +381,7 @@ def fit_fields(views, coarse, sparse: SparseGrid, preset="default", progress=Non
     for r in range(settings["rounds"]):
         vertices, faces = _extract(points, sdf, sparse)
         depths, conf = view_depths(views, vertices, faces, ANCHOR_FIRST if r == 0 else ANCHOR_LATER,
-                                   distances, rescale=r < SCALE_ROUNDS)
+                                   distances)
         last = r == settings["rounds"] - 1
         fused = fuse(views, world, depths, conf, hull_sdf, truncation, colours=last)
         sdf = fused[0] if last else fused
