@@ -5,10 +5,9 @@ GT.npz (written by benchmarks/reconstruct.py) holds the normalised mesh exactly 
 vertices (n, 3) in Blender's Z-up world, faces, and either uv + albedo (a texture) or
 vertex_colors (sRGB). The object is built from those arrays (no importer axis conventions in the
 way) with a Principled BSDF fed by an Image Texture or a Color Attribute, and rendered by
-`addon.render.render_views` at 320x320 (unlit base colour, world normals, alpha).
+the add-on's `render_views` at 320x320 (unlit base colour, world normals, alpha).
 """
 
-import importlib.util
 import os
 import sys
 
@@ -16,17 +15,9 @@ import bpy
 import numpy as np
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, os.path.join(ROOT, "scripts"))
 
-
-def _import_extension():
-    """The checkout imported as a package (its add-on uses relative imports of the core)."""
-    spec = importlib.util.spec_from_file_location(
-        "meshformer_checkout", os.path.join(ROOT, "__init__.py"),
-        submodule_search_locations=[ROOT])
-    package = importlib.util.module_from_spec(spec)
-    sys.modules["meshformer_checkout"] = package
-    spec.loader.exec_module(package)
-    return importlib.import_module("meshformer_checkout.addon.render")
+from batch import load_addon_api  # noqa: E402  (the checkout as the add-on package)
 
 
 def _srgb_to_linear(c):
@@ -71,12 +62,12 @@ def build_object(data) -> "bpy.types.Object":
 
 def main(gt_path: str, out_dir: str, resolution: int = 320, samples: int = 16) -> None:
     bpy.ops.wm.read_factory_settings(use_empty=True)
-    render = _import_extension()
+    api = load_addon_api()
     with np.load(gt_path) as archive:
         data = {key: archive[key] for key in archive.files}
     obj = build_object(data)
-    render.render_views([obj], out_dir, resolution=resolution, samples=samples, lighting="FLAT",
-                        device="CPU")
+    api.render_views([obj], out_dir, resolution=resolution, samples=samples, lighting="FLAT",
+                     device="CPU")
 
 
 if __name__ == "__main__":
