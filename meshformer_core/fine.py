@@ -35,16 +35,17 @@ from .coarse import Grid, grid_for_views, silhouette_distance, silhouette_sdf, v
 from .enhance import combine_positions_normals, gather_target_normals, unique_edges
 from .errors import InputError
 from .extract import CORNERS, sparse_dual_marching_cubes
+from .mesh import vertex_normals
 from .render import rasterize
 
 # coarse: resolution of the occupancy grid; factor: fine voxels per coarse voxel and axis;
 # band: coarse voxels of the hull's inside kept near its surface; rounds: fitting rounds;
 # smooth: Taubin iterations; enhance: (passes, Nehab iterations per pass), the normal targets
-# gathered afresh before each pass.
+# gathered afresh and the triangles relaxed (RELAX_ITERATIONS) before each pass after the first.
 PRESETS = {
-    "fast": dict(coarse=48, factor=2, band=4, rounds=2, smooth=6, enhance=(1, 3)),
-    "default": dict(coarse=64, factor=2, band=5, rounds=3, smooth=6, enhance=(2, 3)),
-    "high": dict(coarse=64, factor=3, band=5, rounds=4, smooth=6, enhance=(2, 4)),
+    "fast": dict(coarse=48, factor=2, band=4, rounds=2, smooth=6, enhance=(4, 2)),
+    "default": dict(coarse=64, factor=2, band=5, rounds=3, smooth=6, enhance=(8, 3)),
+    "high": dict(coarse=64, factor=3, band=5, rounds=4, smooth=6, enhance=(8, 3)),
 }
 TRUNCATION_VOXELS = 3.0   # half-width of the truncated SDF band, in fine voxels
 HULL_PRIOR_WEIGHT = 0.05  # weight of the hull's SDF beside the views' (cosine-weighted) depths
@@ -57,6 +58,8 @@ SCALE_SAMPLES = 4000      # pixels per view that judge its depth scale against t
 SCALE_SLACK_PIXELS = 1.0  # distance outside a cone (pixels) that the scale search forgives
 SCALE_OFFSETS = np.linspace(-0.1, 0.1, 41)  # log-depth offsets tried (+-10%)
 MIN_COMPONENT = 0.02      # connected components under this share of the faces are floaters
+RELAX_ITERATIONS = 4      # tangential relaxation steps between two Nehab passes
+RELAX_STEP = 0.5          # share of the tangential step to the neighbours' centroid per step
 
 
 @dataclass
@@ -334,15 +337,33 @@ def drop_small_components(vertices, faces, min_share=MIN_COMPONENT):
 def taubin_smooth(vertices, faces, iterations, lam=0.5, mu=-0.53):
     """Taubin's lambda|mu smoothing (uniform Laplacian): removes the voxel-scale ripples of marching
     cubes without shrinking the shape. Returns vertices (n, 3)."""
-    n = len(vertices)
-    edges = unique_edges(faces)
-    adj = sp.coo_matrix((np.ones(2 * len(edges)), (edges.ravel(), edges[:, ::-1].ravel())),
-                        shape=(n, n)).tocsr()
-    inv_degree = 1.0 / np.maximum(np.asarray(adj.sum(axis=1)).ravel(), 1)
+    adj, inv_degree = _umbrella(faces, len(vertices))
     v = np.array(vertices, dtype=np.float64)
     for _ in range(iterations):
         for factor in (lam, mu):
             v = v + factor * (inv_degree[:, None] * (adj @ v) - v)
+    return v
+
+
+def _umbrella(faces, n):
+    """Uniform Laplacian of a mesh with n vertices as (adjacency (n, n) csr, 1 / degree (n,))."""
+    edges = unique_edges(faces)
+    adj = sp.coo_matrix((np.ones(2 * len(edges)), (edges.ravel(), edges[:, ::-1].ravel())),
+                        shape=(n, n)).tocsr()
+    return adj, 1.0 / np.maximum(np.asarray(adj.sum(axis=1)).ravel(), 1)
+
+
+def tangential_relax(vertices, faces, iterations=None, step=RELAX_STEP):
+    """Move each vertex towards its neighbours' centroid within its tangent plane: evens out the
+    triangles that Nehab passes stretch (repeated passes on a distorted mesh fold it) without
+    changing the shape to first order. Returns vertices (n, 3) float64."""
+    adj, inv_degree = _umbrella(faces, len(vertices))
+    v = np.array(vertices, dtype=np.float64)
+    for _ in range(RELAX_ITERATIONS if iterations is None else iterations):
+        normals = vertex_normals(v, faces)
+        d = inv_degree[:, None] * (adj @ v) - v
+        d -= np.einsum("ij,ij->i", d, normals)[:, None] * normals
+        v = v + step * d
     return v
 
 
@@ -391,6 +412,23 @@ def fit_fields(views, coarse, sparse: SparseGrid, preset="default", progress=Non
     return Fields(points, sdf, hull_sdf, colour, normal, sparse)
 
 
+def enhance_passes(vertices, faces, views, schedule, lam, progress=None):
+    """Nehab et al. 2005 in passes: schedule (passes, iterations per pass); before each pass the
+    target normals are gathered afresh (visibility and sampling follow the moved surface) and,
+    after the first, the triangles are relaxed tangentially. vertices (n, 3), faces (m, 3);
+    progress(fraction, message) or None. Returns vertices (n, 3) float64."""
+    passes, iterations = schedule
+    for p in range(passes):
+        if progress:
+            progress(p / passes, f"Nehab et al. 2005, pass {p + 1} of {passes}")
+        if p:
+            vertices = tangential_relax(vertices, faces)
+        targets, weights = gather_target_normals(vertices, faces, views)
+        vertices = combine_positions_normals(vertices, faces, targets, weights, lam=lam,
+                                             iterations=iterations)
+    return vertices
+
+
 def fit_geometry(views, preset="default", progress=None, enhance_strength=0.9) -> dict:
     """The `fit` engine's geometry: views (ViewSet) -> dict(vertices (n, 3), faces (m, 3) int64,
     hull_vertices, hull_faces (the visual hull's surface, for comparison), fields (Fields),
@@ -424,14 +462,9 @@ def fit_geometry(views, preset="default", progress=None, enhance_strength=0.9) -
 
     start = time.perf_counter()
     if enhance_strength > 0 and views.has_normal.any():
-        passes, iterations = settings["enhance"]
-        for p in range(passes):
-            # Fresh targets per pass: visibility and sampling follow the moved surface.
-            report("enhance", p / passes, f"Nehab et al. 2005, pass {p + 1} of {passes}")
-            targets, weights = gather_target_normals(vertices, faces, views)
-            vertices = combine_positions_normals(vertices, faces, targets, weights,
-                                                 lam=max(1.0 - enhance_strength, 1e-3),
-                                                 iterations=iterations)
+        vertices = enhance_passes(vertices, faces, views, settings["enhance"],
+                                  max(1.0 - enhance_strength, 1e-3),
+                                  lambda f, message: report("enhance", f, message))
     report("enhance", 1.0, f"{len(vertices)} vertices")
     timings["enhance"] = time.perf_counter() - start
     return dict(vertices=vertices, faces=faces, hull_vertices=hull_vertices, hull_faces=hull_faces,
