@@ -21,6 +21,22 @@ def _version(name: str):
     return str(getattr(module, "__version__", "installed"))
 
 
+def _check_weights(path: str, torch_ok: bool) -> dict:
+    """Whether the checkpoint at `path` exists and loads as a network (the parameter count)."""
+    found = {"path": os.path.abspath(path), "exists": os.path.isfile(path), "loads": False}
+    if found["exists"] and torch_ok:
+        from meshformer_core import inference
+        from meshformer_core.errors import InputError
+        try:
+            model = inference.load_network(path)
+        except InputError as error:
+            found["error"] = error.message
+        else:
+            found["loads"] = True
+            found["parameters"] = sum(p.numel() for p in model.parameters())
+    return found
+
+
 def check(weights=None) -> dict:
     """A JSON-able report; ``ok`` is False when a required module is missing or the given
     weights file does not exist."""
@@ -42,8 +58,8 @@ def check(weights=None) -> dict:
         report["torch_threads"] = torch.get_num_threads()
         report["cuda"] = torch.cuda.is_available()
     if weights is not None:
-        report["weights"] = {"path": os.path.abspath(weights), "exists": os.path.isfile(weights)}
-    report["ok"] = not report["missing"] and report.get("weights", {}).get("exists", True)
+        report["weights"] = _check_weights(weights, torch_ok=bool(required["torch"]))
+    report["ok"] = not report["missing"] and report.get("weights", {}).get("loads", True)
     return report
 
 
@@ -59,6 +75,14 @@ def format_report(report: dict) -> str:
         lines.append(f"  {name:<28} {version or 'not installed'}  (optional: {OPTIONAL[name]})")
     if "weights" in report:
         w = report["weights"]
-        lines.append(f"  weights {w['path']}: {'found' if w['exists'] else 'NOT FOUND'}")
-    lines.append("ok" if report["ok"] else "NOT ready: install what is missing above")
+        state = ("NOT FOUND" if not w["exists"] else
+                 f"loads ({w['parameters']:,} parameters)" if w["loads"] else
+                 f"does NOT load: {w.get('error', 'torch missing')}")
+        lines.append(f"  weights {w['path']}: {state}")
+    if report["ok"]:
+        lines.append("ok")
+    elif report["missing"]:
+        lines.append("NOT ready: install what is missing above (pip install -r requirements.txt)")
+    else:
+        lines.append("NOT ready: the weights file above does not load")
     return "\n".join(lines)

@@ -4,7 +4,7 @@ MLP, and texture bakers that query the MLPs.
 
 Entry point for pipeline.py:
 
-    run_network(views, weights_path, progress=None, refine_with_fit=False, preset="default",
+    run_network(views, weights_path, progress=None, refine_with_fit=False,
                 enhance_strength=0.9, texture_size=1024, device=None) -> dict
 
 views is a views.ViewSet; the returned dict has vertices (n, 3) float64 world, faces (m, 3) int64,
@@ -35,14 +35,17 @@ QUERY_CHUNK = 65536  # points per MLP query batch
 def load_network(weights_path: str, device="cpu") -> MeshFormer:
     """The network of a checkpoint written by `meshformer train` (eval mode)."""
     try:
+        # A corrupt or foreign file can make unpickling raise almost anything: all of it means
+        # "not one of our checkpoints".
         state = torch.load(weights_path, map_location="cpu", weights_only=False)
         cfg = ModelConfig.from_dict(state["model_config"])
-    except (OSError, RuntimeError, KeyError, TypeError) as error:
-        raise InputError(f"{weights_path} is not a MeshFormer checkpoint ({error})",
+        cfg.vit.weights = None  # the checkpoint holds the trained ViT
+        model = build_model(cfg)
+        model.load_state_dict(state["model"])
+    except Exception as error:
+        raise InputError(f"{weights_path} is not a MeshFormer checkpoint "
+                         f"({type(error).__name__}: {error})",
                          "pass the checkpoint.pt written by `meshformer train`") from error
-    cfg.vit.weights = None  # the checkpoint holds the trained ViT
-    model = build_model(cfg)
-    model.load_state_dict(state["model"])
     return model.to(device).eval()
 
 
@@ -137,18 +140,15 @@ def _bake_colour(mesh, colour_fn, size: int) -> np.ndarray:
 
 
 def run_network(views, weights_path: str, progress=None, refine_with_fit: bool = False,
-                preset: str = "default", enhance_strength: float = 0.9, texture_size: int = 1024,
-                device=None) -> dict:
+                enhance_strength: float = 0.9, texture_size: int = 1024, device=None) -> dict:
     """The network engine end to end up to the mesh (see the module docstring).
 
     enhance_strength in [0, 1] is 1 - the Nehab position weight; 0 skips the enhancement. With
     refine_with_fit the enhancement's target normals are the views' own normal maps (visibility
     aware, enhance.gather_target_normals) where a view sees the vertex, the normal MLP's elsewhere.
-    `preset` is accepted for the pipeline's uniform call and has no effect on the network.
     """
     from meshformer_core import bake, enhance
 
-    del preset
     device = device or ("cuda" if torch.cuda.is_available() else "cpu")
     timings, started = {}, time.perf_counter()
     model = load_network(weights_path, device)

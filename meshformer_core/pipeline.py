@@ -83,7 +83,7 @@ def _geometry(views, options: Options, progress) -> dict:
     from meshformer_core import inference
     return inference.run_network(views, options.weights, progress=progress,
                                  refine_with_fit=options.engine == "network+fit",
-                                 preset=options.preset,
+                                 texture_size=options.texture_size,
                                  enhance_strength=options.enhance_strength if options.enhance
                                  else 0.0)
 

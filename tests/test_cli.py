@@ -232,3 +232,16 @@ def test_doctor_reports_the_environment(capsys):
     assert code == 0 and report["ok"] and report["required"]["torch"].startswith("2.13")
     code, stdout, _ = _run(["doctor", "--json", "--weights", "/no/such/model.pt"], capsys)
     assert code == 1 and json.loads(stdout)["weights"]["exists"] is False
+
+
+def test_weights_that_are_not_a_checkpoint(tmp_path, torus_views, capsys):
+    garbage = tmp_path / "model.pt"
+    garbage.write_text("garbage")
+    code, stdout, _ = _run(["doctor", "--weights", str(garbage)], capsys)
+    assert code == 1 and "does NOT load" in stdout and "not a MeshFormer checkpoint" in stdout
+    code, _, stderr = _run(["reconstruct", str(torus_views), "-o", str(tmp_path / "out"),
+                            "--engine", "network", "--weights", str(garbage)], capsys)
+    assert code == 2 and "not a MeshFormer checkpoint" in stderr and "Traceback" not in stderr
+    code, _, stderr = _run(["reconstruct", str(torus_views), "-o", str(tmp_path / "out"),
+                            "--engine", "network"], capsys)
+    assert code == 2 and "--weights" in stderr and not (tmp_path / "out").exists()

@@ -68,6 +68,22 @@ def test_taubin_smoothing_removes_noise_without_shrinking_and_floaters_are_dropp
     assert len(kept_v) == len(v) and np.array_equal(kept_f, f)
 
 
+def test_tangential_relaxation_evens_out_triangles_and_keeps_the_shape():
+    v, f = ellipsoid(4, axes=(0.4, 0.4, 0.4))
+    jitter = np.random.default_rng(1).normal(0, 0.006, v.shape)
+    jitter -= np.einsum("ij,ij->i", jitter, v / 0.4)[:, None] * v / 0.4  # tangential only
+    distorted = 0.4 * (v + jitter) / np.linalg.norm(v + jitter, axis=1, keepdims=True)
+    relaxed = fine.tangential_relax(distorted, f)
+
+    def edge_spread(x):
+        e = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
+        lengths = np.linalg.norm(x[e[:, 0]] - x[e[:, 1]], axis=1)
+        return lengths.std() / lengths.mean()
+
+    assert edge_spread(relaxed) < 0.7 * edge_spread(distorted)
+    assert np.abs(np.linalg.norm(relaxed, axis=1) - 0.4).max() < 0.004
+
+
 def test_fit_geometry_beats_the_hull_on_an_ellipsoid():
     v, f = ellipsoid(5)
     views = render_view_set(Mesh(v, f), layout.standard_cameras(), np.radians(30), 96, 96)
