@@ -103,10 +103,6 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _reporter(args) -> protocol.Reporter:
-    return protocol.Reporter(getattr(args, "progress", "quiet"))
-
-
 def cmd_reconstruct(args) -> int:
     from meshformer_core import pipeline, views as views_io
 
@@ -193,23 +189,49 @@ def _set_threads(threads: int) -> None:
             pass
 
 
+def _progress_mode(argv) -> str:
+    """The --progress value in argv, read before the parser exists (to report a broken setup in
+    the protocol the caller asked for)."""
+    for i, arg in enumerate(argv):
+        if arg == "--progress" and i + 1 < len(argv):
+            return argv[i + 1] if argv[i + 1] in ("jsonl", "bar", "quiet") else "bar"
+        if arg.startswith("--progress="):
+            return _progress_mode(["--progress", arg.split("=", 1)[1]])
+    return "bar"
+
+
+def _wrong_interpreter(reporter, error) -> int:
+    reporter.error(f"this Python ({sys.executable}) cannot run the core: {error}",
+                   "install the core's packages into it (pip install -r requirements.txt in the "
+                   "checkout, or ./run demo, which makes .venv), or choose the checkout's "
+                   ".venv/bin/python")
+    return protocol.EXIT_BAD_INPUT
+
+
 def main(argv=None) -> int:
-    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    reporter = protocol.Reporter(_progress_mode(argv))
+    try:
+        parser = build_parser()  # the training subcommands' flags need torch
+    except ImportError as error:
+        return _wrong_interpreter(reporter, error)
     args = parser.parse_args(argv)
     _set_threads(args.threads)
-    args.reporter = _reporter(args)
+    args.reporter = reporter
     try:
         return args.handler(args)
     except InputError as error:
-        args.reporter.error(error.message, error.hint)
+        reporter.error(error.message, error.hint)
         return protocol.EXIT_BAD_INPUT
+    except ImportError as error:  # a missing package: a setup problem the user can fix
+        return _wrong_interpreter(reporter, error)
     except KeyboardInterrupt:
-        args.reporter.error("cancelled")
+        reporter.error("cancelled")
         return 130
     except Exception as error:  # an internal failure: the traceback is for the log, not the user
         traceback.print_exc(file=sys.stderr)
-        args.reporter.error(f"internal error: {type(error).__name__}: {error}",
-                            "this is a bug; the log above has the details")
+        reporter.error(f"internal error: {type(error).__name__}: {error}",
+                       "this is a bug; the log above has the details")
         return protocol.EXIT_INTERNAL
 
 

@@ -245,3 +245,17 @@ def test_weights_that_are_not_a_checkpoint(tmp_path, torus_views, capsys):
     code, _, stderr = _run(["reconstruct", str(torus_views), "-o", str(tmp_path / "out"),
                             "--engine", "network"], capsys)
     assert code == 2 and "--weights" in stderr and not (tmp_path / "out").exists()
+
+
+def test_an_interpreter_without_the_core_packages_says_how_to_fix_it(tmp_path, torus_views):
+    broken = tmp_path / "site" / "numpy"
+    broken.mkdir(parents=True)
+    (broken / "__init__.py").write_text("raise ImportError('No module named numpy (shadowed)')\n")
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(tmp_path / "site"), ROOT]))
+    result = subprocess.run([sys.executable, "-m", "meshformer_core", "reconstruct",
+                             str(torus_views), "-o", str(tmp_path / "out"), "--progress", "jsonl"],
+                            capture_output=True, text=True, env=env, timeout=120)
+    assert result.returncode == 2
+    error = json.loads(result.stdout.splitlines()[-1])
+    assert "cannot run the core" in error["message"] and "requirements.txt" in error["hint"]
+    assert "Traceback" not in result.stderr and not (tmp_path / "out").exists()
