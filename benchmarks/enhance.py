@@ -1,14 +1,16 @@
 """Benchmark of `enhance.combine_positions_normals` against the reference C++ implementation of
 Nehab et al. 2005 (PyPI `normal-position-combination`, imported here only).
 
-A bumpy sphere (icosphere, 40,962 vertices) gets noise along its normals; both implementations
-then pull it towards the clean mesh's vertex normals. Reported: the mean angle between the result's
+Noisy meshes with known normals: a bumpy sphere (40,962 vertices), a torus (~40k), cow and fandisk
+(../shared/data/meshes, midpoint-subdivided to 26-46k vertices) get noise along their normals;
+both implementations then pull them towards the clean mesh's vertex normals. Reported: the mean angle between the result's
 vertex normals and the clean ones (and the share within 5 degrees), the RMS distance to the clean
 vertices, and the CPU time (median of 5 runs, one thread). Run:
 `OMP_NUM_THREADS=1 python benchmarks/enhance.py`.
 """
 
 import contextlib
+import ctypes
 import os
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")  # before numpy/scipy load their thread pools
@@ -40,17 +42,21 @@ def angles_deg(a, b):
 
 
 @contextlib.contextmanager
-def quiet_stdout():
-    """Silence file descriptor 1 (the reference's C++ code prints its progress there)."""
+def quiet_output():
+    """Silence file descriptors 1 and 2 (the reference's C++ code prints its progress there)."""
     sys.stdout.flush()
-    saved = os.dup(1)
+    sys.stderr.flush()
+    saved = [os.dup(1), os.dup(2)]
     with open(os.devnull, "w") as null:
         os.dup2(null.fileno(), 1)
+        os.dup2(null.fileno(), 2)
         try:
             yield
         finally:
-            os.dup2(saved, 1)
-            os.close(saved)
+            ctypes.CDLL(None).fflush(None)  # C's buffers go to /dev/null, not into the table
+            for fd, copy in zip((1, 2), saved):
+                os.dup2(copy, fd)
+                os.close(copy)
 
 
 def median_time(fn, repeats=5):
@@ -62,28 +68,53 @@ def median_time(fn, repeats=5):
     return float(np.median(times)), result
 
 
-def main():
-    from normal_position_combination import process_ndarray  # the yardstick, never a dependency
+def torus(rings=280, sides=144):
+    """Clean vertices, faces of a torus (major 0.35, minor 0.12) with rings x sides vertices."""
+    shape = trimesh.creation.torus(0.35, 0.12, major_sections=rings, minor_sections=sides)
+    return np.asarray(shape.vertices, dtype=np.float64), np.asarray(shape.faces, dtype=np.int64)
 
-    clean, faces = bumpy_sphere()
+
+def shared_mesh(name, subdivisions):
+    """Clean vertices, faces of a development mesh, normalised and midpoint-subdivided."""
+    from meshformer_core.enhance import subdivide
+    from meshformer_core.mesh import normalized_to_sphere
+    from meshformer_core.mesh_io import load_mesh
+
+    mesh = normalized_to_sphere(load_mesh(os.path.join(REPO_ROOT, "..", "shared", "data",
+                                                       "meshes", name + ".obj")))
+    return subdivide(mesh.vertices, mesh.faces, subdivisions)
+
+
+def compare(name, clean, faces, process_ndarray, rng):
+    """Print one table: noisy input, ours and the reference at two position weights."""
     clean_normals = vertex_normals(clean, faces)
     edge = np.linalg.norm(clean[faces[:, 0]] - clean[faces[:, 1]], axis=1).mean()
-    rng = np.random.default_rng(0)
     noisy = clean + rng.normal(0.0, 0.5 * edge, (len(clean), 1)) * clean_normals
     rows = [("noisy input", 0.0, noisy)]
     for lam in (0.1, 0.3):
         t, ours = median_time(lambda: combine_positions_normals(noisy, faces, clean_normals, lam=lam))
         rows.append((f"ours lam={lam}", t, ours))
-        with quiet_stdout():
+        with quiet_output():
             t, ref = median_time(lambda: process_ndarray(
                 noisy.astype(np.float32), faces, clean_normals.astype(np.float32), llambda=lam))
         rows.append((f"reference lam={lam}", t, np.asarray(ref, dtype=np.float64)))
-    print(f"bumpy sphere: {len(clean)} vertices, {len(faces)} faces, noise sigma = 0.5 edge")
+    print(f"\n{name}: {len(clean)} vertices, {len(faces)} faces, noise sigma = 0.5 edge")
     print(f"{'method':<22}{'mean angle':>11}{'<5 deg':>9}{'RMS dist/edge':>15}{'CPU s':>8}")
-    for name, seconds, v in rows:
+    for label, seconds, v in rows:
         ang = angles_deg(vertex_normals(v, faces), clean_normals)
         rms = np.sqrt(np.mean(np.sum((v - clean) ** 2, axis=1))) / edge
-        print(f"{name:<22}{ang.mean():>10.2f}°{np.mean(ang < 5) * 100:>8.1f}%{rms:>15.3f}{seconds:>8.2f}")
+        print(f"{label:<22}{ang.mean():>10.2f}°{np.mean(ang < 5) * 100:>8.1f}%{rms:>15.3f}"
+              f"{seconds:>8.2f}")
+
+
+def main():
+    from normal_position_combination import process_ndarray  # the yardstick, never a dependency
+
+    rng = np.random.default_rng(0)
+    shapes = [("bumpy sphere", bumpy_sphere), ("torus", torus),
+              ("cow", lambda: shared_mesh("cow", 2)), ("fandisk", lambda: shared_mesh("fandisk", 1))]
+    for name, make in shapes:
+        compare(name, *make(), process_ndarray, rng)
 
 
 if __name__ == "__main__":
