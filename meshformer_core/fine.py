@@ -15,8 +15,10 @@ views in rounds; each round
      points no view observes keep the hull's SDF, and the result is intersected with the hull, so
      that everything outside a mask is carved.
 Then dual marching cubes extract the surface, Taubin smoothing removes the voxel ripples, and the
-Nehab enhancement (enhance.py) pulls the mesh onto the views' normals where they see it. Unseen
-regions (the poles of the standard six views) keep the hull's smooth closure.
+Nehab enhancement (enhance.py, in passes with tangential relaxation between them) pulls the mesh
+onto the views' normals where they see it, and the mesh's outlines are pushed onto the masks'
+(`fit_silhouettes`). Unseen regions (the poles of the standard six views) keep the hull's smooth
+closure.
 
 Frames: world (Z up); depth is -Z camera (cameras.py); lattice point (i, j, k) of the fine grid is at
 ``grid.origin + grid.voxel_size * (i, j, k)`` (coarse.py's convention).
@@ -32,7 +34,7 @@ from scipy.sparse.linalg import cg
 
 from .cameras import focal_length, project
 from .coarse import Grid, grid_for_views, silhouette_distance, silhouette_sdf, visual_hull
-from .enhance import combine_positions_normals, gather_target_normals, unique_edges
+from .enhance import combine_positions_normals, gather_target_normals, sample_image, unique_edges
 from .errors import InputError
 from .extract import CORNERS, sparse_dual_marching_cubes
 from .mesh import vertex_normals
@@ -60,6 +62,14 @@ SCALE_OFFSETS = np.linspace(-0.1, 0.1, 41)  # log-depth offsets tried (+-10%)
 MIN_COMPONENT = 0.02      # connected components under this share of the faces are floaters
 RELAX_ITERATIONS = 4      # tangential relaxation steps between two Nehab passes
 RELAX_STEP = 0.5          # share of the tangential step to the neighbours' centroid per step
+SILHOUETTE_ITERATIONS = 2  # rounds of pushing the mesh's outlines onto the masks' (after Nehab)
+CONTOUR_PIXELS = 1.0      # a vertex within this many pixels of the mesh's rendered outline is on it
+CONTOUR_SINE = 0.7        # ... and its normal this close to the image plane (sine to the ray)
+SILHOUETTE_MAX_PIXELS = 2.0  # largest outline correction per round
+SILHOUETTE_SPREAD = 1.0   # Laplacian weight spreading the corrections to the contours' neighbours
+SILHOUETTE_SCREEN = 0.1   # per-vertex pull to zero displacement (the spread decays over ~3 edges)
+SETTLE = (1, 2)           # Nehab (passes, iterations) after the silhouette fit ...
+SETTLE_LAM = 0.3          # ... with this position weight (mends the normals, keeps the outlines)
 
 
 @dataclass
@@ -353,13 +363,13 @@ def _umbrella(faces, n):
     return adj, 1.0 / np.maximum(np.asarray(adj.sum(axis=1)).ravel(), 1)
 
 
-def tangential_relax(vertices, faces, iterations=None, step=RELAX_STEP):
+def tangential_relax(vertices, faces, iterations=RELAX_ITERATIONS, step=RELAX_STEP):
     """Move each vertex towards its neighbours' centroid within its tangent plane: evens out the
     triangles that Nehab passes stretch (repeated passes on a distorted mesh fold it) without
     changing the shape to first order. Returns vertices (n, 3) float64."""
     adj, inv_degree = _umbrella(faces, len(vertices))
     v = np.array(vertices, dtype=np.float64)
-    for _ in range(RELAX_ITERATIONS if iterations is None else iterations):
+    for _ in range(iterations):
         normals = vertex_normals(v, faces)
         d = inv_degree[:, None] * (adj @ v) - v
         d -= np.einsum("ij,ij->i", d, normals)[:, None] * normals
@@ -412,6 +422,51 @@ def fit_fields(views, coarse, sparse: SparseGrid, preset="default", progress=Non
     return Fields(points, sdf, hull_sdf, colour, normal, sparse)
 
 
+def _contour_shifts(vertices, faces, normals, views, k, mask_distance):
+    """View k's outline corrections: displacements (n,) in metres along the vertex normals (n, 3)
+    that put the vertices on the mesh's rendered outline onto the mask's outline (mask_distance
+    (h, w) from silhouette_distance), and on (n,) bool, the vertices they apply to."""
+    covered = rasterize(vertices, faces, views.c2w[k], views.fov_x, views.w, views.h).face_id >= 0
+    xy, depth = project(vertices, views.c2w[k], views.fov_x, views.w, views.h)
+    ones = np.ones((views.h, views.w), dtype=bool)
+    mesh_px = sample_image(silhouette_distance(covered)[..., None], ones, xy)[0][:, 0]
+    mask_px = sample_image(mask_distance[..., None], ones, xy)[0][:, 0]
+    to_camera = views.c2w[k][:3, 3] - vertices
+    to_camera /= np.linalg.norm(to_camera, axis=1, keepdims=True)
+    sine = np.sqrt(np.clip(1.0 - np.einsum("ij,ij->i", normals, to_camera) ** 2, 0.0, 1.0))
+    on_screen = (xy[:, 0] >= 0) & (xy[:, 0] < views.w) & (xy[:, 1] >= 0) & (xy[:, 1] < views.h)
+    on = on_screen & (depth > 0) & (np.abs(mesh_px) < CONTOUR_PIXELS) & (sine > CONTOUR_SINE)
+    # A step t along the normal moves the projection t * sine * f / depth pixels outwards.
+    pixels = np.clip(mesh_px - mask_px, -SILHOUETTE_MAX_PIXELS, SILHOUETTE_MAX_PIXELS)
+    shift = pixels * depth / (focal_length(views.fov_x, views.w) * np.maximum(sine, CONTOUR_SINE))
+    return np.where(on, shift, 0.0), on
+
+
+def fit_silhouettes(vertices, faces, views, distances, iterations=SILHOUETTE_ITERATIONS):
+    """Push the mesh's outlines onto the masks' in every view, to the pixel: fusion and Nehab leave
+    the surface inside the silhouettes near its contour generators (fandisk: 11% of the mask
+    uncovered), which the novel views' PSNR pays for. Per round, each contour vertex gets the mean
+    of its views' corrections (`_contour_shifts`), spread to its neighbours by a screened
+    Laplacian solve, and moves along its normal. vertices (n, 3), faces (m, 3), distances
+    (n_views, h, w) from silhouette_distance. Returns vertices (n, 3) float64."""
+    adj, _ = _umbrella(faces, len(vertices))
+    laplacian = sp.diags(np.asarray(adj.sum(axis=1)).ravel()) - adj
+    v = np.array(vertices, dtype=np.float64)
+    for _ in range(iterations):
+        normals = vertex_normals(v, faces)
+        total, count = np.zeros(len(v)), np.zeros(len(v))
+        for k in range(views.n):
+            shift, on = _contour_shifts(v, faces, normals, views, k, distances[k])
+            total += shift
+            count += on
+        seen = (count > 0).astype(np.float64)
+        lhs = (sp.diags(seen + SILHOUETTE_SCREEN) + SILHOUETTE_SPREAD * laplacian).tocsr()
+        d, _ = cg(lhs, total / np.maximum(count, 1), rtol=1e-6, maxiter=500,
+                  M=sp.diags(1.0 / lhs.diagonal()))
+        v = v + d[:, None] * normals
+    return v
+
+
 def enhance_passes(vertices, faces, views, schedule, lam, progress=None):
     """Nehab et al. 2005 in passes: schedule (passes, iterations per pass); before each pass the
     target normals are gathered afresh (visibility and sampling follow the moved surface) and,
@@ -434,7 +489,8 @@ def fit_geometry(views, preset="default", progress=None, enhance_strength=0.9) -
     hull_vertices, hull_faces (the visual hull's surface, for comparison), fields (Fields),
     timings {stage: seconds}). progress(stage, fraction, message) gets the stages "coarse",
     "fine", "extract", "enhance"; enhance_strength in [0, 1] is 1 - the Nehab position weight
-    (0 skips the enhancement). Raises InputError on inconsistent input (empty hull, bad preset).
+    (0 skips the enhancement: Nehab and the silhouette fit). Raises InputError on inconsistent
+    input (empty hull, bad preset).
     """
     settings = _preset(preset)
     report = progress or (lambda stage, fraction, message="": None)
@@ -464,7 +520,10 @@ def fit_geometry(views, preset="default", progress=None, enhance_strength=0.9) -
     if enhance_strength > 0 and views.has_normal.any():
         vertices = enhance_passes(vertices, faces, views, settings["enhance"],
                                   max(1.0 - enhance_strength, 1e-3),
-                                  lambda f, message: report("enhance", f, message))
+                                  lambda f, message: report("enhance", 0.8 * f, message))
+        report("enhance", 0.8, "silhouettes")
+        vertices = fit_silhouettes(vertices, faces, views, distances)
+        vertices = enhance_passes(vertices, faces, views, SETTLE, SETTLE_LAM)
     report("enhance", 1.0, f"{len(vertices)} vertices")
     timings["enhance"] = time.perf_counter() - start
     return dict(vertices=vertices, faces=faces, hull_vertices=hull_vertices, hull_faces=hull_faces,
