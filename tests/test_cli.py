@@ -17,7 +17,8 @@ from meshformer_core.demo import striped_torus
 from meshformer_core.mesh import Mesh, vertex_normals
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-RES = 96
+PSNR_FLOOR = 27.0  # issue 2's colour target; measured 31.4 dB on this torus
+RES = 160  # below ~128 px the fit engine loses the torus (docs/decisions.md, Known limits)
 
 
 @pytest.fixture(scope="module")
@@ -67,8 +68,9 @@ def test_reconstruction_lands_in_place_with_its_texture(reconstructed, torus):
     out, _ = reconstructed
     mesh = mesh_io.load_mesh(str(out / "mesh.glb"))
     assert mesh.albedo is not None and mesh.normal_map is not None and mesh.uv is not None
-    scores = metrics.evaluate(mesh, torus, samples=20_000, colour=False)
-    assert scores["fscore"] > 0.9, scores  # no alignment: the GLB must sit where the torus was
+    scores = metrics.evaluate(mesh, torus, samples=20_000)
+    assert scores["fscore"] > 0.95, scores  # no alignment: the GLB must sit where the torus was
+    assert scores["psnr"] > PSNR_FLOOR, scores
     obj = mesh_io.load_mesh(str(out / "mesh.obj"))
     assert np.allclose(np.sort(obj.vertices, axis=0), np.sort(mesh.vertices, axis=0), atol=1e-5)
 
