@@ -1,0 +1,1 @@
+"""Training data of the network: procedural shapes, ground-truth volumes, samples and loading."""
