@@ -38,30 +38,30 @@ def unique_edges(faces: np.ndarray) -> np.ndarray:
     return edge_index(faces)[0]
 
 
-def _normal_system(vertices, normals, edges, targets, weights, lam):
-    """Sparse matrix A (2e + n, n) and right-hand side b (2e + n,) of the least-squares problem
-    min |A d - b|^2 of one iteration (see the module docstring)."""
+def _normal_system(vertices, directions, faces, targets, weights, lam, offsets):
+    """Sparse matrix A (3m + n, n) and right-hand side b (3m + n,) of the least-squares problem
+    min |A d - b|^2 of one iteration (see the module docstring): vertices move along
+    `directions` (n, 3), and offsets (n,) are their displacements from the anchors along them."""
     n = len(vertices)
-    i, j = edges[:, 0], edges[:, 1]
-    delta = vertices[j] - vertices[i]  # (e, 3)
     rows, cols, vals, rhs = [], [], [], []
-    # One residual per edge and endpoint k in {i, j}: t_k . (p_j - p_i + d_j n_j - d_i n_i).
-    for block, k in enumerate((i, j)):
+    # One residual per face corner k with opposite side (a, b): t_k . (p_b' - p_a').
+    for corner in range(3):
+        k, a, b = (faces[:, (corner + s) % 3] for s in range(3))
         scale = np.sqrt((1.0 - lam) * weights[k])
         t = targets[k]
-        r = block * len(edges) + np.arange(len(edges))
+        r = corner * len(faces) + np.arange(len(faces))
         rows += [r, r]
-        cols += [j, i]
-        vals += [scale * np.einsum("ij,ij->i", t, normals[j]),
-                 -scale * np.einsum("ij,ij->i", t, normals[i])]
-        rhs.append(-scale * np.einsum("ij,ij->i", t, delta))
-    r = 2 * len(edges) + np.arange(n)
+        cols += [b, a]
+        vals += [scale * np.einsum("ij,ij->i", t, directions[b]),
+                 -scale * np.einsum("ij,ij->i", t, directions[a])]
+        rhs.append(-scale * np.einsum("ij,ij->i", t, vertices[b] - vertices[a]))
+    r = 3 * len(faces) + np.arange(n)
     rows.append(r)
     cols.append(np.arange(n))
     vals.append(np.full(n, np.sqrt(lam)))
-    rhs.append(np.zeros(n))
+    rhs.append(-np.sqrt(lam) * offsets)
     a = sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
-                      shape=(2 * len(edges) + n, n))
+                      shape=(3 * len(faces) + n, n))
     return a, np.concatenate(rhs)
 
 
@@ -85,13 +85,14 @@ def _move_directions(normals, targets, weights):
 
 
 def combine_positions_normals(vertices, faces, target_normals, weights=None, lam=0.1,
-                              iterations=3):
+                              iterations=3, anchor=None):
     """Move the vertices along their normals so that the mesh's tangents become orthogonal to the
     target normals, while staying near their positions.
 
     vertices (n, 3), faces (m, 3) int64, target_normals (n, 3) unit (any length is normalised;
     zero rows count as no target), weights (n,) in [0, 1] or None (all 1), lam in (0, 1] the
-    weight of the position term. Returns the new vertices (n, 3) float64.
+    weight of the position term, anchor (n, 3) the positions it holds the vertices to (None: the
+    input vertices). Returns the new vertices (n, 3) float64.
     """
     if not 0.0 < lam <= 1.0:
         raise ValueError(f"lam must be in (0, 1], got {lam}")
@@ -102,10 +103,11 @@ def combine_positions_normals(vertices, faces, target_normals, weights=None, lam
     targets = targets / np.maximum(length, 1e-12)
     w = np.ones(len(v)) if weights is None else np.clip(np.asarray(weights, np.float64), 0, 1)
     w = np.where(length[:, 0] > 1e-12, w, 0.0)
-    edges = unique_edges(faces)
+    anchor = v.copy() if anchor is None else np.asarray(anchor, dtype=np.float64)
     for _ in range(iterations):
         directions = _move_directions(vertex_normals(v, faces), targets, w)
-        a, b = _normal_system(v, directions, edges, targets, w, lam)
+        offsets = np.einsum("ij,ij->i", v - anchor, directions)
+        a, b = _normal_system(v, directions, faces, targets, w, lam, offsets)
         d = _solve_spd((a.T @ a).tocsr(), a.T @ b)
         v = v + d[:, None] * directions
     return v

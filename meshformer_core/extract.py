@@ -88,27 +88,50 @@ def _cell_vertices(corner_values, cells: np.ndarray, origin, voxel_size: float):
     return base + voxel_size * mean
 
 
-def _quads(points: np.ndarray, inside: np.ndarray, point_index: _LatticeIndex,
-           cell_index: _LatticeIndex) -> np.ndarray:
-    """Quads (q, 4) of vertex (= active cell) numbers, counter-clockwise seen from outside.
-
-    points (p, 3) lattice coordinates, inside (p,) bool (SDF < 0). For a sign-changing edge along
-    axis a from point P, the four cells around it have lowest corners P - e_b - e_c, P - e_c, P,
-    P - e_b with (a, b, c) cyclic: that order turns counter-clockwise about +a.
+class LatticeTopology:
+    """The connectivity of a sparse lattice that dual marching cubes needs, independent of the SDF
+    values, so that a lattice extracted many times (the fit engine's rounds) pays for the lookups
+    once. points (p, 3) int64 unique lattice coordinates; all rows below index `points`, -1 where
+    the point is missing:
+      corners (p, 8) int32, the corners of the cell whose lowest corner is each point (CORNERS
+        order); complete (p,) bool, all 8 exist;
+      neighbours (3, p) int32, the point one step along each axis;
+      rings (3, p, 4) int32, for the edge along axis a from each point, the four cells around it
+        (lowest corners P - e_b - e_c, P - e_c, P, P - e_b with (a, b, c) cyclic: that order
+        turns counter-clockwise about +a), -1 where a cell is missing or incomplete.
     """
+
+    def __init__(self, points: np.ndarray):
+        self.points = np.asarray(points, dtype=np.int64).reshape(-1, 3)
+        index = _LatticeIndex(self.points)
+        self.corners = index.lookup(self.points[:, None, :] + CORNERS[None]).astype(np.int32)
+        self.complete = np.all(self.corners >= 0, axis=1)
+        eye = np.eye(3, dtype=np.int64)
+        self.neighbours = np.stack([index.lookup(self.points + eye[a]) for a in range(3)]
+                                   ).astype(np.int32)
+        cell_row = np.where(self.complete, np.arange(len(self.points)), -1)
+        rings = []
+        for a in range(3):
+            b, c = (a + 1) % 3, (a + 2) % 3
+            offsets = [-eye[b] - eye[c], -eye[c], 0 * eye[a], -eye[b]]
+            rows = np.stack([index.lookup(self.points + o) for o in offsets], axis=1)
+            rings.append(np.where(rows >= 0, cell_row[np.maximum(rows, 0)], -1))
+        self.rings = np.stack(rings).astype(np.int32)
+
+
+def _quads(topology: LatticeTopology, inside: np.ndarray, vertex_of: np.ndarray) -> np.ndarray:
+    """Quads (q, 4) of vertex numbers, counter-clockwise seen from outside: one per sign-changing
+    lattice edge whose four surrounding cells all exist. inside (p,) bool (SDF < 0), vertex_of
+    (p,) the vertex number of each point's cell (-1 when that cell is not active)."""
     quads = []
     for a in range(3):
-        b, c = (a + 1) % 3, (a + 2) % 3
-        eye = np.eye(3, dtype=np.int64)
-        other = point_index.lookup(points + eye[a])
+        other = topology.neighbours[a]
         has = other >= 0
-        changes = np.zeros(len(points), dtype=bool)
+        changes = np.zeros(len(inside), dtype=bool)
         changes[has] = inside[has] != inside[other[has]]
-        start = points[changes]
-        ring = [start - eye[b] - eye[c], start - eye[c], start, start - eye[b]]
-        verts = np.stack([cell_index.lookup(r) for r in ring], axis=1)  # (e, 4)
-        complete = np.all(verts >= 0, axis=1)
-        verts = verts[complete]
+        ring = topology.rings[a][changes]  # (e, 4)
+        complete = np.all(ring >= 0, axis=1)
+        verts = vertex_of[ring[complete]]
         # Outward is towards the positive end: flip the quads whose start point is outside.
         flip = ~inside[changes][complete]
         verts[flip] = verts[flip][:, ::-1]
@@ -126,30 +149,30 @@ def _split_quads(quads: np.ndarray, vertices: np.ndarray) -> np.ndarray:
     return np.concatenate([first, second], axis=0)
 
 
-def sparse_dual_marching_cubes(points, sdf, origin, voxel_size: float):
+def sparse_dual_marching_cubes(points, sdf, origin, voxel_size: float, topology=None):
     """Dual marching cubes over SDF samples at a sparse set of lattice points.
 
-    points (p, 3) int64 lattice coordinates (unique); sdf (p,) numpy or torch, the SDF there.
-    A cell takes part when all 8 of its corners are in `points`; the surface is open where the
-    sampled region ends. Returns vertices (n, 3) (float64 numpy, or a torch tensor of sdf's dtype
-    that carries gradients to `sdf`) and faces (m, 3) int64 (numpy, or a torch tensor for torch
-    input), counter-clockwise seen from outside.
+    points (p, 3) int64 lattice coordinates (unique); sdf (p,) numpy or torch, the SDF there;
+    topology the points' LatticeTopology when the caller extracts the same lattice repeatedly
+    (None: built here). A cell takes part when all 8 of its corners are in `points`; the surface
+    is open where the sampled region ends. Returns vertices (n, 3) (float64 numpy, or a torch
+    tensor of sdf's dtype that carries gradients to `sdf`) and faces (m, 3) int64 (numpy, or a
+    torch tensor for torch input), counter-clockwise seen from outside.
     """
-    points = np.asarray(points, dtype=np.int64).reshape(-1, 3)
+    if topology is None:
+        topology = LatticeTopology(points)
     values_np = _to_numpy(sdf).reshape(-1)
     inside = values_np < 0
-    point_index = _LatticeIndex(points)
-    corner_rows = point_index.lookup(points[:, None, :] + CORNERS[None])  # (p, 8)
-    complete = np.all(corner_rows >= 0, axis=1)
-    corner_inside = inside[np.where(complete[:, None], corner_rows, 0)]
-    active = complete & corner_inside.any(axis=1) & ~corner_inside.all(axis=1)
-    cells, rows = points[active], corner_rows[active]
-    if len(cells) == 0:
+    corner_inside = inside[np.where(topology.complete[:, None], topology.corners, 0)]
+    active = topology.complete & corner_inside.any(axis=1) & ~corner_inside.all(axis=1)
+    if not active.any():
         return _empty_like(sdf)
+    cells, rows = topology.points[active], topology.corners[active].astype(np.int64)
     vertices = _cell_vertices(sdf.reshape(-1)[_constant_like(sdf, rows)] if _is_torch(sdf)
                               else values_np[rows].astype(np.float64), cells, origin, voxel_size)
-    quads = _quads(points, inside, point_index, _LatticeIndex(cells))
-    faces = _split_quads(quads, _to_numpy(vertices).astype(np.float64))
+    vertex_of = np.full(len(inside), -1, dtype=np.int64)
+    vertex_of[active] = np.arange(int(active.sum()))
+    faces = _split_quads(_quads(topology, inside, vertex_of), _to_numpy(vertices).astype(np.float64))
     return vertices, _constant_like(sdf, faces)
 
 

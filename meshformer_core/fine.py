@@ -26,6 +26,7 @@ Frames: world (Z up); depth is -Z camera (cameras.py); lattice point (i, j, k) o
 
 import time
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 import scipy.sparse as sp
@@ -36,7 +37,7 @@ from .cameras import focal_length, project
 from .coarse import Grid, grid_for_views, silhouette_distance, silhouette_sdf, visual_hull
 from .enhance import combine_positions_normals, gather_target_normals, sample_image, unique_edges
 from .errors import InputError
-from .extract import CORNERS, sparse_dual_marching_cubes
+from .extract import CORNERS, LatticeTopology, sparse_dual_marching_cubes
 from .mesh import vertex_normals
 from .render import rasterize
 
@@ -59,17 +60,17 @@ CUT_WEIGHT = 1e-4         # weight factor of pixel pairs across an anchor depth 
 SCALE_SAMPLES = 4000      # pixels per view that judge its depth scale against the silhouettes
 SCALE_SLACK_PIXELS = 1.0  # distance outside a cone (pixels) that the scale search forgives
 SCALE_OFFSETS = np.linspace(-0.1, 0.1, 41)  # log-depth offsets tried (+-10%)
+COVERAGE_INSET = 1.0      # pixels inside a mask outline from which an uncovered pixel is restored
+COVERAGE_STEPS = 4        # fine voxels the fused surface may grow back to cover the masks
 MIN_COMPONENT = 0.02      # connected components under this share of the faces are floaters
 RELAX_ITERATIONS = 4      # tangential relaxation steps between two Nehab passes
 RELAX_STEP = 0.5          # share of the tangential step to the neighbours' centroid per step
-SILHOUETTE_ITERATIONS = 2  # rounds of pushing the mesh's outlines onto the masks' (after Nehab)
+SILHOUETTE_ITERATIONS = 2  # rounds of pushing the mesh's outlines onto the masks' (one per Nehab pass)
 CONTOUR_PIXELS = 1.0      # a vertex within this many pixels of the mesh's rendered outline is on it
 CONTOUR_SINE = 0.7        # ... and its normal this close to the image plane (sine to the ray)
 SILHOUETTE_MAX_PIXELS = 2.0  # largest outline correction per round
 SILHOUETTE_SPREAD = 1.0   # Laplacian weight spreading the corrections to the contours' neighbours
 SILHOUETTE_SCREEN = 0.1   # per-vertex pull to zero displacement (the spread decays over ~3 edges)
-SETTLE = (1, 2)           # Nehab (passes, iterations) after the silhouette fit ...
-SETTLE_LAM = 0.3          # ... with this position weight (mends the normals, keeps the outlines)
 
 
 @dataclass
@@ -80,6 +81,11 @@ class SparseGrid:
     coords: np.ndarray
     grid: Grid
     factor: int
+
+    @cached_property
+    def topology(self) -> LatticeTopology:
+        """The lattice's connectivity for dual marching cubes (built once: every round extracts)."""
+        return LatticeTopology(self.lattice())
 
     def lattice(self) -> np.ndarray:
         """(p, 3) int64 unique lattice points: the corners of the fine voxels."""
@@ -326,6 +332,42 @@ def fuse(views, world_points, depths, conf, hull_sdf, truncation, colours=False)
     return sdf, colour.astype(np.float32), normal.astype(np.float32)
 
 
+def uncovered_points(views, world_points, vertices, faces, distances):
+    """(p,) bool: lattice points (p, 3) world that project, in some view, into a mask pixel that
+    the surface (vertices, faces) does not cover, more than COVERAGE_INSET pixels inside the
+    mask outline (distances (n, h, w) from silhouette_distance)."""
+    lost = np.zeros(len(world_points), dtype=bool)
+    for k in range(views.n):
+        covered = rasterize(vertices, faces, views.c2w[k], views.fov_x, views.w, views.h).face_id >= 0
+        uncovered = views.mask[k] & ~covered & (distances[k] < -COVERAGE_INSET)
+        if not uncovered.any():
+            continue
+        xy, depth = project(world_points, views.c2w[k], views.fov_x, views.w, views.h)
+        col = np.clip(np.floor(xy[:, 0]).astype(np.int64), 0, views.w - 1)
+        row = np.clip(np.floor(xy[:, 1]).astype(np.int64), 0, views.h - 1)
+        lost |= uncovered[row, col] & (depth > 0)
+    return lost
+
+
+def restore_coverage(views, points, sdf, hull_sdf, sparse, distances):
+    """The fused SDF (p,) grown back, one fine voxel at a time (up to COVERAGE_STEPS) and never
+    beyond the hull (hull_sdf (p,)), where its surface leaves mask pixels uncovered. Every ray
+    through a mask hits the object, so an uncovered pixel was carved by wrong depth maps: thin
+    parts (legs, ears, handles) and outlines, where the integrated depths are least reliable.
+    Growing locally rather than putting the hull back keeps the hull's phantom volume (seen
+    edge-on, a flat face's hull is a wedge) out. points (p, 3) int64 lattice points of `sparse`.
+    Returns (sdf (p,), vertices, faces) with the surface extracted from the result."""
+    world = sparse.world(points)
+    vertices, faces = _extract(points, sdf, sparse)
+    for _ in range(COVERAGE_STEPS):
+        lost = uncovered_points(views, world, vertices, faces, distances)
+        if not lost.any():
+            break
+        sdf = np.where(lost, np.maximum(sdf - sparse.grid.voxel_size, hull_sdf), sdf)
+        vertices, faces = _extract(points, sdf, sparse)
+    return sdf, vertices, faces
+
+
 # --- mesh clean-up -----------------------------------------------------------------------------
 
 def drop_small_components(vertices, faces, min_share=MIN_COMPONENT):
@@ -386,7 +428,9 @@ def _preset(preset: str) -> dict:
 
 
 def _extract(points, sdf, sparse: SparseGrid):
-    vertices, faces = sparse_dual_marching_cubes(points, sdf, sparse.grid.origin, sparse.grid.voxel_size)
+    """The surface (vertices, faces) of the SDF (p,) at the sparse grid's lattice points (p, 3)."""
+    vertices, faces = sparse_dual_marching_cubes(points, sdf, sparse.grid.origin,
+                                                 sparse.grid.voxel_size, sparse.topology)
     if len(faces) == 0:
         raise InputError("the fitted surface is empty", "check the masks and the cameras")
     return drop_small_components(vertices, faces)
@@ -409,13 +453,14 @@ def fit_fields(views, coarse, sparse: SparseGrid, preset="default", progress=Non
     hull_sdf[keep_inside] = np.minimum(hull_sdf[keep_inside], -0.5 * sparse.grid.voxel_size)
     truncation = TRUNCATION_VOXELS * sparse.grid.voxel_size
     sdf = hull_sdf
+    vertices, faces = _extract(points, sdf, sparse)
     for r in range(settings["rounds"]):
-        vertices, faces = _extract(points, sdf, sparse)
         depths, conf = view_depths(views, vertices, faces, ANCHOR_FIRST if r == 0 else ANCHOR_LATER,
                                    distances)
         last = r == settings["rounds"] - 1
         fused = fuse(views, world, depths, conf, hull_sdf, truncation, colours=last)
         sdf = fused[0] if last else fused
+        sdf, vertices, faces = restore_coverage(views, points, sdf, hull_sdf, sparse, distances)
         if progress:
             progress((r + 1) / settings["rounds"], f"round {r + 1} of {settings['rounds']}")
     _, colour, normal = fused
@@ -467,11 +512,14 @@ def fit_silhouettes(vertices, faces, views, distances, iterations=SILHOUETTE_ITE
     return v
 
 
-def enhance_passes(vertices, faces, views, schedule, lam, progress=None):
+def enhance_passes(vertices, faces, views, schedule, lam, distances=None, progress=None):
     """Nehab et al. 2005 in passes: schedule (passes, iterations per pass); before each pass the
     target normals are gathered afresh (visibility and sampling follow the moved surface) and,
-    after the first, the triangles are relaxed tangentially. vertices (n, 3), faces (m, 3);
-    progress(fraction, message) or None. Returns vertices (n, 3) float64."""
+    after the first, the triangles are relaxed tangentially. With distances (n_views, h, w) from
+    silhouette_distance, each pass ends with one round of `fit_silhouettes`: repeated Nehab
+    passes round off the creases that form a CAD part's outlines, and pass after pass the
+    outlines would creep inside the masks. vertices (n, 3), faces (m, 3); progress(fraction,
+    message) or None. Returns vertices (n, 3) float64."""
     passes, iterations = schedule
     for p in range(passes):
         if progress:
@@ -481,6 +529,8 @@ def enhance_passes(vertices, faces, views, schedule, lam, progress=None):
         targets, weights = gather_target_normals(vertices, faces, views)
         vertices = combine_positions_normals(vertices, faces, targets, weights, lam=lam,
                                              iterations=iterations)
+        if distances is not None:
+            vertices = fit_silhouettes(vertices, faces, views, distances, iterations=1)
     return vertices
 
 
@@ -519,11 +569,8 @@ def fit_geometry(views, preset="default", progress=None, enhance_strength=0.9) -
     start = time.perf_counter()
     if enhance_strength > 0 and views.has_normal.any():
         vertices = enhance_passes(vertices, faces, views, settings["enhance"],
-                                  max(1.0 - enhance_strength, 1e-3),
-                                  lambda f, message: report("enhance", 0.8 * f, message))
-        report("enhance", 0.8, "silhouettes")
-        vertices = fit_silhouettes(vertices, faces, views, distances)
-        vertices = enhance_passes(vertices, faces, views, SETTLE, SETTLE_LAM)
+                                  max(1.0 - enhance_strength, 1e-3), distances,
+                                  lambda f, message: report("enhance", f, message))
     report("enhance", 1.0, f"{len(vertices)} vertices")
     timings["enhance"] = time.perf_counter() - start
     return dict(vertices=vertices, faces=faces, hull_vertices=hull_vertices, hull_faces=hull_faces,
