@@ -1,17 +1,23 @@
 """Stage 4: geometry enhancement, Nehab et al. 2005 ("Efficiently combining positions and normals
 for precise 3D geometry"), and the multi-view normal targets it aligns the mesh to.
 
-`combine_positions_normals` has one unknown per vertex, its displacement d_i along its current unit
-normal n_i (p_i' = p_i + d_i n_i), and minimises
+`combine_positions_normals` has one unknown per vertex, its displacement d_i along a move
+direction m_i (the target normal blended with the current normal by confidence; p_i' = p_i + d_i
+m_i), and minimises
 
-    lam * sum_i d_i^2  +  (1 - lam) * sum_(i,j) w_i (t_i . (p_j' - p_i'))^2
+    lam * sum_i ((p_i' - a_i) . m_i)^2  +  (1 - lam) * sum_(faces, corners k) w_k (t_k . (p_b' - p_a'))^2
 
-where (i, j) runs over the edges of the faces around vertex i (each mesh edge once per endpoint),
-t_i is vertex i's target unit normal and w_i its confidence in [0, 1] (0 = no target: the vertex
-keeps only its position term). Both terms are lengths squared, so the balance does not depend on
-the mesh's scale. It is a linear least-squares problem in d, solved through its normal equations
-(symmetric positive definite: lam > 0 on the diagonal) by conjugate gradients; the normals n_i are
-recomputed between iterations.
+where a_i is vertex i's anchor (its input position), and for every corner k of every face, (a, b)
+is the face's side opposite k: t_k, vertex k's target unit normal, must be orthogonal to the
+tangents of its one-ring. The opposite sides are Nehab's central differences, orthogonal to the
+normal at k to second order on a smooth surface; the edges from k itself dip below k's tangent
+plane by half the curvature times their length squared (on benchmarks/enhance.py they gave 2.92
+and 2.25 degrees on cow and fandisk, against 2.85 and 2.22 with the opposite sides).
+w_k in [0, 1] is the target's confidence (0 = no target: the vertex keeps
+only its position term). Both terms are lengths squared, so the balance does not depend on the
+mesh's scale. With the directions fixed it is linear least squares in d, solved through its
+normal equations (symmetric positive definite: lam > 0 on the diagonal) by conjugate gradients;
+the directions are recomputed between iterations until they hold still.
 
 All arrays are world frame (Z up); faces counter-clockwise seen from outside.
 """
@@ -21,6 +27,8 @@ import scipy.sparse as sp
 from scipy.sparse.linalg import cg
 
 from .mesh import vertex_normals
+
+CONVERGED = 1e-4  # largest change of a move direction (unit vector) that ends the iterations
 
 
 def edge_index(faces: np.ndarray):
@@ -104,8 +112,13 @@ def combine_positions_normals(vertices, faces, target_normals, weights=None, lam
     w = np.ones(len(v)) if weights is None else np.clip(np.asarray(weights, np.float64), 0, 1)
     w = np.where(length[:, 0] > 1e-12, w, 0.0)
     anchor = v.copy() if anchor is None else np.asarray(anchor, dtype=np.float64)
+    directions = None
     for _ in range(iterations):
-        directions = _move_directions(vertex_normals(v, faces), targets, w)
+        previous, directions = directions, _move_directions(vertex_normals(v, faces), targets, w)
+        # The directions are the problem's only nonlinearity: once they hold still, the next
+        # solve would return the same positions.
+        if previous is not None and np.abs(directions - previous).max() < CONVERGED:
+            break
         offsets = np.einsum("ij,ij->i", v - anchor, directions)
         a, b = _normal_system(v, directions, faces, targets, w, lam, offsets)
         d = _solve_spd((a.T @ a).tocsr(), a.T @ b)

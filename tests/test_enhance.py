@@ -90,3 +90,11 @@ def test_gather_finds_the_rendered_normals_and_respects_occlusion():
     _, weights = gather_target_normals(both_v, both_f, one)
     assert np.all(weights[len(big_v):] == 0)
     assert (weights[:len(big_v)] > 0).mean() > 0.3
+
+
+def test_untargeted_vertices_return_to_their_anchor():
+    clean, faces = sphere(3)
+    lifted = 1.05 * clean  # 2 cm out along the normals
+    out = combine_positions_normals(lifted, faces, vertex_normals(clean, faces),
+                                    np.zeros(len(clean)), lam=0.1, anchor=clean)
+    assert np.abs(out - clean).max() < 1e-3  # from 0.02: only the tangential part of the normals stays

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 import torch
 
-from meshformer_core.extract import dual_marching_cubes, sparse_dual_marching_cubes
+from meshformer_core.extract import LatticeTopology, dual_marching_cubes, sparse_dual_marching_cubes
 from meshformer_core.mesh import face_normals
 
 
@@ -81,3 +81,16 @@ def test_torch_vertices_are_differentiable_and_match_finite_differences():
         f_minus = (dual_marching_cubes(minus, origin, voxel)[0] * weights.numpy()).sum()
         assert grad[idx] == pytest.approx((f_plus - f_minus) / (2 * eps), rel=1e-4, abs=1e-8)
     assert np.abs(grad[tuple(near.T)]).max() > 0
+
+
+def test_a_shared_topology_gives_the_same_surfaces():
+    sdf_a, origin, voxel = sphere_grid(resolution=20, radius=0.35)
+    sdf_b, _, _ = sphere_grid(resolution=20, radius=0.25, center=(0.1, 0.0, 0.0))
+    points = np.argwhere(np.abs(sdf_a) < 0.2)
+    topology = LatticeTopology(points)
+    for sdf in (sdf_a, sdf_b):
+        values = sdf[tuple(points.T)]
+        alone = sparse_dual_marching_cubes(points, values, origin, voxel)
+        shared = sparse_dual_marching_cubes(points, values, origin, voxel, topology)
+        assert len(alone[1]) > 100
+        assert np.array_equal(alone[0], shared[0]) and np.array_equal(alone[1], shared[1])

@@ -2,7 +2,8 @@ import numpy as np
 import pytest
 
 from meshformer_core import fine, layout
-from meshformer_core.coarse import Grid, silhouette_distance
+from meshformer_core.coarse import (Grid, grid_for_views, silhouette_distance, silhouette_sdf,
+                                     visual_hull)
 from meshformer_core.enhance import subdivide as midpoint_subdivide
 from meshformer_core.errors import InputError
 from meshformer_core.mesh import Mesh
@@ -98,6 +99,35 @@ def test_silhouette_fit_pushes_a_shrunken_mesh_out_to_the_masks():
     assert uncovered(fitted) < 0.5 * uncovered(shrunk)
     radius = np.linalg.norm(fitted, axis=1)
     assert radius.max() < 0.41 and radius.min() > 0.97 * 0.4 - 1e-9  # only outwards, not past
+
+
+def test_restore_coverage_grows_a_carved_part_back_inside_the_hull():
+    axes = np.array([0.45, 0.3, 0.25])
+    v, f = ellipsoid(4, axes=tuple(axes))
+    views = render_view_set(Mesh(v, f), layout.standard_cameras(), np.radians(30), 96, 96)
+    distances = np.stack([silhouette_distance(m) for m in views.mask])
+    grid = grid_for_views(views, 32, distances)
+    sparse = fine.subdivide(visual_hull(views, grid, distances), grid, factor=2, band=3)
+    points = sparse.lattice()
+    world = sparse.world(points)
+    hull_sdf = silhouette_sdf(views, world, distances)
+    q = world / axes
+    exact = (np.linalg.norm(q, axis=1) - 1.0) / np.linalg.norm(q / axes / np.linalg.norm(
+        q, axis=1, keepdims=True), axis=1)
+    # Fusion gone wrong: the tip beyond x = 0.38 carved off by two voxels' worth of SDF.
+    carved = np.where(world[:, 0] > 0.38, exact + 2 * sparse.grid.voxel_size, exact)
+    carved = np.maximum(carved, hull_sdf)
+
+    def uncovered(sdf):
+        vertices, faces = fine._extract(points, sdf, sparse)
+        return fine.uncovered_points(views, world, vertices, faces, distances).sum()
+
+    restored, vertices, faces = fine.restore_coverage(views, points, carved, hull_sdf, sparse,
+                                                      distances)
+    assert uncovered(carved) > 100 and uncovered(restored) < 0.05 * uncovered(carved)
+    assert np.all(restored >= hull_sdf) and np.all(restored <= carved)
+    error = ellipsoid_error(vertices)  # grown by whole voxels where a pixel asked for it
+    assert error.max() < 2.5 * sparse.grid.voxel_size and error.mean() < 0.25 * sparse.grid.voxel_size
 
 
 def test_fit_geometry_beats_the_hull_on_an_ellipsoid():
