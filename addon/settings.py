@@ -34,7 +34,9 @@ class MeshFormerSettings(bpy.types.PropertyGroup):
     engine: bpy.props.EnumProperty(
         name="Engine", default='fit',
         items=(('fit', "Fit", "Fit the representation to the views (needs no weights)"),
-               ('network', "Network", "The trained feed-forward model (needs weights)")))
+               ('network', "Network", "The trained feed-forward model (needs weights)"),
+               ('network+fit', "Network + Fit",
+                "The trained model's mesh, refined by the fit engine's enhancement (needs weights)")))
     texture_size: bpy.props.EnumProperty(
         name="Texture Size", default='1024',
         items=tuple((str(size), str(size), f"{size} x {size} pixel textures")

@@ -22,7 +22,7 @@ from .render import RenderOptions, check_renderable, render_steps
 from .runner import CoreProcess, JobError, Progress, resolve_interpreter
 
 PRESETS = ("fast", "default", "high")
-ENGINES = ("fit", "network")
+ENGINES = ("fit", "network", "network+fit")
 # Shares of the progress bar.
 GENERATE_SHARES = {"render": 0.15, "core": 0.8, "import": 0.05}
 ENHANCE_SHARES = {"render": 0.4, "core": 0.55, "import": 0.05}
@@ -124,7 +124,7 @@ def _reconstruct_args(options, views_dir, out_dir, zero123pp):
     if options.engine != "fit":
         weights = options.weights or preferences.weights_path()
         if not weights or not os.path.isfile(weights):
-            raise JobError(f"The network engine needs a weights file (got {weights or 'none'})",
+            raise JobError(f"The {options.engine} engine needs a weights file (got {weights or 'none'})",
                            "choose 'Network Weights' in the add-on preferences, or use the fit "
                            "engine")
         args += ["--weights", weights]

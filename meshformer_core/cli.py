@@ -63,7 +63,9 @@ def build_parser() -> argparse.ArgumentParser:
     source.add_argument("--vertex-normals", action="store_true",
                         help="target normals stored in the file (e.g. PLY nx/ny/nz)")
     p.add_argument("--lam", type=float, default=0.1, help="position weight in (0, 1)")
-    p.add_argument("--iterations", type=int, default=3)
+    p.add_argument("--iterations", type=int, default=3,
+                   help="most solves (the move directions are updated between them; it stops "
+                        "earlier once they hold still)")
     p.add_argument("--subdivide", type=int, default=0, help="midpoint subdivisions first")
     _add_progress(p)
     p.set_defaults(handler=cmd_enhance)

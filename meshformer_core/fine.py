@@ -13,12 +13,14 @@ views in rounds; each round
      points fall inside the other views' silhouette cones (the hull anchor sits too near),
   3. fuses the depth maps into the lattice as a truncated SDF (weighted by the viewing cosine);
      points no view observes keep the hull's SDF, and the result is intersected with the hull, so
-     that everything outside a mask is carved.
+     that everything outside a mask is carved,
+  4. grows the fused surface back, voxel by voxel and inside the hull, wherever it leaves a mask
+     pixel uncovered (`restore_coverage`): wrong depth maps carve thin parts away.
 Then dual marching cubes extract the surface, Taubin smoothing removes the voxel ripples, and the
 Nehab enhancement (enhance.py, in passes with tangential relaxation between them) pulls the mesh
-onto the views' normals where they see it, and the mesh's outlines are pushed onto the masks'
-(`fit_silhouettes`). Unseen regions (the poles of the standard six views) keep the hull's smooth
-closure.
+onto the views' normals where they see it; each pass ends by pushing the mesh's outlines onto the
+masks' (`fit_silhouettes`). Unseen regions (the poles of the standard six views) keep the hull's
+smooth closure.
 
 Frames: world (Z up); depth is -Z camera (cameras.py); lattice point (i, j, k) of the fine grid is at
 ``grid.origin + grid.voxel_size * (i, j, k)`` (coarse.py's convention).
@@ -42,13 +44,14 @@ from .mesh import vertex_normals
 from .render import rasterize
 
 # coarse: resolution of the occupancy grid; factor: fine voxels per coarse voxel and axis;
-# band: coarse voxels of the hull's inside kept near its surface; rounds: fitting rounds;
+# band: coarse voxels of the hull's inside kept near its surface; rounds: fitting rounds; grow:
+# fine voxels the fused surface may grow back per round where it uncovers a mask (restore_coverage);
 # smooth: Taubin iterations; enhance: (passes, Nehab iterations per pass), the normal targets
 # gathered afresh and the triangles relaxed (RELAX_ITERATIONS) before each pass after the first.
 PRESETS = {
-    "fast": dict(coarse=48, factor=2, band=4, rounds=2, smooth=6, enhance=(4, 2)),
-    "default": dict(coarse=64, factor=2, band=5, rounds=3, smooth=6, enhance=(8, 3)),
-    "high": dict(coarse=64, factor=3, band=5, rounds=4, smooth=6, enhance=(8, 3)),
+    "fast": dict(coarse=48, factor=2, band=4, rounds=2, grow=2, smooth=6, enhance=(4, 2)),
+    "default": dict(coarse=64, factor=2, band=5, rounds=3, grow=4, smooth=6, enhance=(8, 3)),
+    "high": dict(coarse=64, factor=3, band=5, rounds=4, grow=6, smooth=6, enhance=(8, 3)),
 }
 TRUNCATION_VOXELS = 3.0   # half-width of the truncated SDF band, in fine voxels
 HULL_PRIOR_WEIGHT = 0.05  # weight of the hull's SDF beside the views' (cosine-weighted) depths
@@ -61,7 +64,7 @@ SCALE_SAMPLES = 4000      # pixels per view that judge its depth scale against t
 SCALE_SLACK_PIXELS = 1.0  # distance outside a cone (pixels) that the scale search forgives
 SCALE_OFFSETS = np.linspace(-0.1, 0.1, 41)  # log-depth offsets tried (+-10%)
 COVERAGE_INSET = 1.0      # pixels inside a mask outline from which an uncovered pixel is restored
-COVERAGE_STEPS = 4        # fine voxels the fused surface may grow back to cover the masks
+COVERAGE_STEPS = 4        # fine voxels the fused surface may grow back to cover the masks (default)
 MIN_COMPONENT = 0.02      # connected components under this share of the faces are floaters
 RELAX_ITERATIONS = 4      # tangential relaxation steps between two Nehab passes
 RELAX_STEP = 0.5          # share of the tangential step to the neighbours' centroid per step
@@ -250,15 +253,13 @@ def _silhouette_scale(views, k, depth, distances, rng):
     sub = _subset(views, others)
     # Within a pixel of a cone counts as inside: the masks are only known to a pixel.
     slack = SCALE_SLACK_PIXELS * depth[pixels[:, 0], pixels[:, 1]] / focal_length(views.fov_x, views.w)
-    penalties = []
-    for candidate in SCALE_OFFSETS:
-        world = eye + (cam * np.exp(candidate)) @ rot.T
-        outside = np.maximum(silhouette_sdf(sub, world, distances[others]) - slack, 0.0)
-        penalties.append(np.mean(outside ** 2))
+    # All candidates in one call: (offsets, samples, 3) world points.
+    world = eye + (np.exp(SCALE_OFFSETS)[:, None, None] * cam[None]) @ rot.T
+    cones = silhouette_sdf(sub, world.reshape(-1, 3), distances[others]).reshape(len(SCALE_OFFSETS), -1)
+    penalties = np.mean(np.maximum(cones - slack[None], 0.0) ** 2, axis=1)
     # Pushed deeper, a surface stays inside the cones until it leaves through the far side, so the
     # penalty is flat beyond the right offset: take the smallest offset that reaches the minimum
     # (within the silhouettes' pixel noise), i.e. the least push back that the masks demand.
-    penalties = np.array(penalties)
     near_best = penalties <= 1.5 * penalties.min() + 1e-12
     return float(SCALE_OFFSETS[near_best].min())
 
@@ -332,25 +333,28 @@ def fuse(views, world_points, depths, conf, hull_sdf, truncation, colours=False)
     return sdf, colour.astype(np.float32), normal.astype(np.float32)
 
 
-def uncovered_points(views, world_points, vertices, faces, distances):
-    """(p,) bool: lattice points (p, 3) world that project, in some view, into a mask pixel that
-    the surface (vertices, faces) does not cover, more than COVERAGE_INSET pixels inside the
-    mask outline (distances (n, h, w) from silhouette_distance)."""
+def uncovered_points(views, world_points, vertices, faces, distances, indices=None):
+    """Lattice points (p, 3) world that project, in one of the views `indices` (None: all), into
+    a mask pixel that the surface (vertices, faces) does not cover, more than COVERAGE_INSET
+    pixels inside the mask outline (distances (n, h, w) from silhouette_distance). Returns lost
+    (p,) bool and the views (list of ints) that have such pixels."""
     lost = np.zeros(len(world_points), dtype=bool)
-    for k in range(views.n):
+    open_views = []
+    for k in range(views.n) if indices is None else indices:
         covered = rasterize(vertices, faces, views.c2w[k], views.fov_x, views.w, views.h).face_id >= 0
         uncovered = views.mask[k] & ~covered & (distances[k] < -COVERAGE_INSET)
         if not uncovered.any():
             continue
+        open_views.append(k)
         xy, depth = project(world_points, views.c2w[k], views.fov_x, views.w, views.h)
         col = np.clip(np.floor(xy[:, 0]).astype(np.int64), 0, views.w - 1)
         row = np.clip(np.floor(xy[:, 1]).astype(np.int64), 0, views.h - 1)
         lost |= uncovered[row, col] & (depth > 0)
-    return lost
+    return lost, open_views
 
 
-def restore_coverage(views, points, sdf, hull_sdf, sparse, distances):
-    """The fused SDF (p,) grown back, one fine voxel at a time (up to COVERAGE_STEPS) and never
+def restore_coverage(views, points, sdf, hull_sdf, sparse, distances, steps=COVERAGE_STEPS):
+    """The fused SDF (p,) grown back, one fine voxel at a time (at most `steps`) and never
     beyond the hull (hull_sdf (p,)), where its surface leaves mask pixels uncovered. Every ray
     through a mask hits the object, so an uncovered pixel was carved by wrong depth maps: thin
     parts (legs, ears, handles) and outlines, where the integrated depths are least reliable.
@@ -359,8 +363,10 @@ def restore_coverage(views, points, sdf, hull_sdf, sparse, distances):
     Returns (sdf (p,), vertices, faces) with the surface extracted from the result."""
     world = sparse.world(points)
     vertices, faces = _extract(points, sdf, sparse)
-    for _ in range(COVERAGE_STEPS):
-        lost = uncovered_points(views, world, vertices, faces, distances)
+    open_views = None
+    for _ in range(steps):
+        # Growing only adds surface: a view once covered stays covered.
+        lost, open_views = uncovered_points(views, world, vertices, faces, distances, open_views)
         if not lost.any():
             break
         sdf = np.where(lost, np.maximum(sdf - sparse.grid.voxel_size, hull_sdf), sdf)
@@ -460,7 +466,8 @@ def fit_fields(views, coarse, sparse: SparseGrid, preset="default", progress=Non
         last = r == settings["rounds"] - 1
         fused = fuse(views, world, depths, conf, hull_sdf, truncation, colours=last)
         sdf = fused[0] if last else fused
-        sdf, vertices, faces = restore_coverage(views, points, sdf, hull_sdf, sparse, distances)
+        sdf, vertices, faces = restore_coverage(views, points, sdf, hull_sdf, sparse, distances,
+                                                settings["grow"])
         if progress:
             progress((r + 1) / settings["rounds"], f"round {r + 1} of {settings['rounds']}")
     _, colour, normal = fused

@@ -16,7 +16,6 @@ than clipped: the cameras of a view set sit outside the object.
 from dataclasses import dataclass
 
 import numpy as np
-import torch
 
 from .cameras import focal_length, world_to_camera
 from .mesh import Mesh, face_normals
@@ -167,13 +166,13 @@ def rasterize(vertices, faces, c2w, fov_x, w, h) -> Raster:
     visible = np.all(hi >= lo, axis=1)
     keep, xy, inv_z, lo, hi = keep[visible], xy[visible], inv_z[visible], lo[visible], hi[visible]
     coef = _edge_coefficients(xy)
-    zbuf = torch.full((h * w,), _NO_KEY, dtype=torch.int64)
+    zbuf = np.full(h * w, _NO_KEY, dtype=np.int64)
     face, row, c0, count, table = _spans(lo, hi, coef, inv_z)
     if len(count):
         for a, b in _span_chunks(count):
             pixel, key = _depth_keys(face[a:b], row[a:b], c0[a:b], count[a:b], table[a:b], w)
-            zbuf.scatter_reduce_(0, torch.from_numpy(pixel), torch.from_numpy(key), "amin")
-    return _resolve(zbuf.numpy().reshape(h, w), keep, coef, inv_z)
+            np.minimum.at(zbuf, pixel, key)
+    return _resolve(zbuf.reshape(h, w), keep, coef, inv_z)
 
 
 def _resolve(zbuf, keep, coef, inv_z) -> Raster:

@@ -20,7 +20,7 @@ def _flag_type(annotation):
 
 def _add_train_flags(p) -> None:
     """One flag per TrainConfig field (--max-steps for max_steps, --no-resume for resume ...)."""
-    from .trainer import TrainConfig
+    from .config import TrainConfig
 
     for f in fields(TrainConfig):
         flag = "--" + f.name.replace("_", "-")

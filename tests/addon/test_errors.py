@@ -89,3 +89,18 @@ def test_cancel_mid_run_kills_the_core_and_removes_the_job_folder(addon, job_fol
     assert _processes_running(str(job_folder)) == []
     assert os.listdir(job_folder) == []
     assert not bpy.context.window_manager.meshformer_status.running
+
+
+def test_network_engines_without_weights_are_refused_before_anything_starts(job_folder):
+    add_suzanne()
+    settings = bpy.context.scene.meshformer
+    for engine in ("network", "network+fit"):
+        settings.engine = engine
+        try:
+            with pytest.raises(RuntimeError, match=rf"The {engine} engine needs a weights file.*"
+                                                   r"Network Weights"):
+                _generate_small()
+        finally:
+            settings.engine = 'fit'
+    assert os.listdir(job_folder) == []
+    assert "Suzanne_meshformer" not in bpy.data.objects
