@@ -122,20 +122,27 @@ def _reconstruct_args(options, views_dir, out_dir, zero123pp):
     if not options.enhance:
         args.append("--no-enhance")
     if options.engine != "fit":
-        weights = options.weights or preferences.weights_path()
-        if not weights or not os.path.isfile(weights):
-            raise JobError(f"The {options.engine} engine needs a weights file (got {weights or 'none'})",
-                           "choose 'Network Weights' in the add-on preferences, or use the fit "
-                           "engine")
-        args += ["--weights", weights]
+        args += ["--weights", _weights(options)]
     return _core_args(options.threads, "reconstruct", *args)
 
 
+def _weights(options):
+    """The checkpoint a network engine runs from (JobError when there is none)."""
+    weights = options.weights or preferences.weights_path()
+    if not weights or not os.path.isfile(weights):
+        raise JobError(f"The {options.engine} engine needs a weights file (got {weights or 'none'})",
+                       "choose 'Network Weights' in the add-on preferences, or use the fit engine")
+    return weights
+
+
 def _check_options(options):
+    """Refuse bad settings before anything is rendered."""
     if options.preset not in PRESETS:
         raise JobError(f"Unknown preset {options.preset!r}", f"use one of {', '.join(PRESETS)}")
     if options.engine not in ENGINES:
         raise JobError(f"Unknown engine {options.engine!r}", f"use one of {', '.join(ENGINES)}")
+    if options.engine != "fit":
+        _weights(options)
 
 
 def reconstruct_steps(objects=None, out_dir=None, options=None, views=None, zero123pp=None,

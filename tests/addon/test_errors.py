@@ -1,5 +1,6 @@
 import importlib
 import os
+import re
 
 import bpy
 import pytest
@@ -91,16 +92,18 @@ def test_cancel_mid_run_kills_the_core_and_removes_the_job_folder(addon, job_fol
     assert not bpy.context.window_manager.meshformer_status.running
 
 
-def test_network_engines_without_weights_are_refused_before_anything_starts(job_folder):
+def test_network_engines_without_weights_are_refused_before_anything_starts(job_folder, capsys):
     add_suzanne()
+    capsys.readouterr()
     settings = bpy.context.scene.meshformer
     for engine in ("network", "network+fit"):
         settings.engine = engine
         try:
-            with pytest.raises(RuntimeError, match=rf"The {engine} engine needs a weights file.*"
-                                                   r"Network Weights"):
+            with pytest.raises(RuntimeError, match=re.escape(f"The {engine} engine needs a weights "
+                                                             "file") + ".*Network Weights"):
                 _generate_small()
         finally:
             settings.engine = 'fit'
+    assert "render" not in capsys.readouterr().out  # refused before the views were rendered
     assert os.listdir(job_folder) == []
     assert "Suzanne_meshformer" not in bpy.data.objects
