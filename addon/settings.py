@@ -36,7 +36,7 @@ class MeshFormerSettings(bpy.types.PropertyGroup):
         items=(('fit', "Fit", "Fit the representation to the views (needs no weights)"),
                ('network', "Network", "The trained feed-forward model (needs weights)"),
                ('network+fit', "Network + Fit",
-                "The trained model's mesh, refined by the fit engine's enhancement (needs weights)")))
+                "The trained model's mesh, enhanced towards the views' own normal maps (needs weights)")))
     texture_size: bpy.props.EnumProperty(
         name="Texture Size", default='1024',
         items=tuple((str(size), str(size), f"{size} x {size} pixel textures")
