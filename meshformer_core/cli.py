@@ -184,11 +184,11 @@ def _set_threads(threads: int) -> None:
     if threads > 0:
         for name in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
             os.environ[name] = str(threads)
-        try:
-            import torch
+        # A torch imported later reads OMP_NUM_THREADS; only one already loaded needs telling
+        # (importing it here would cost the fit engine a second it never needs).
+        torch = sys.modules.get("torch")
+        if torch is not None:
             torch.set_num_threads(threads)
-        except ImportError:
-            pass
 
 
 def _progress_mode(argv) -> str:

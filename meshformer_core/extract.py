@@ -113,7 +113,7 @@ class LatticeTopology:
         rings = []
         for a in range(3):
             b, c = (a + 1) % 3, (a + 2) % 3
-            offsets = [-eye[b] - eye[c], -eye[c], 0 * eye[a], -eye[b]]
+            offsets = [-eye[b] - eye[c], -eye[c], np.zeros(3, dtype=np.int64), -eye[b]]
             rows = np.stack([index.lookup(self.points + o) for o in offsets], axis=1)
             rings.append(np.where(rows >= 0, cell_row[np.maximum(rows, 0)], -1))
         self.rings = np.stack(rings).astype(np.int32)

@@ -68,7 +68,7 @@ COVERAGE_STEPS = 4        # fine voxels the fused surface may grow back to cover
 MIN_COMPONENT = 0.02      # connected components under this share of the faces are floaters
 RELAX_ITERATIONS = 4      # tangential relaxation steps between two Nehab passes
 RELAX_STEP = 0.5          # share of the tangential step to the neighbours' centroid per step
-SILHOUETTE_ITERATIONS = 2  # rounds of pushing the mesh's outlines onto the masks' (one per Nehab pass)
+SILHOUETTE_ITERATIONS = 1  # rounds of pushing the mesh's outlines onto the masks' per Nehab pass
 CONTOUR_PIXELS = 1.0      # a vertex within this many pixels of the mesh's rendered outline is on it
 CONTOUR_SINE = 0.7        # ... and its normal this close to the image plane (sine to the ray)
 SILHOUETTE_MAX_PIXELS = 2.0  # largest outline correction per round
@@ -537,7 +537,7 @@ def enhance_passes(vertices, faces, views, schedule, lam, distances=None, progre
         vertices = combine_positions_normals(vertices, faces, targets, weights, lam=lam,
                                              iterations=iterations)
         if distances is not None:
-            vertices = fit_silhouettes(vertices, faces, views, distances, iterations=1)
+            vertices = fit_silhouettes(vertices, faces, views, distances)
     return vertices
 
 

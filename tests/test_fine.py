@@ -95,7 +95,7 @@ def test_silhouette_fit_pushes_a_shrunken_mesh_out_to_the_masks():
         covered = [rasterize(x, f, c2w, views.fov_x, 96, 96).face_id >= 0 for c2w in views.c2w]
         return int((views.mask & ~np.stack(covered)).sum())
 
-    fitted = fine.fit_silhouettes(shrunk, f, views, distances)
+    fitted = fine.fit_silhouettes(shrunk, f, views, distances, iterations=2)
     assert uncovered(fitted) < 0.5 * uncovered(shrunk)
     radius = np.linalg.norm(fitted, axis=1)
     assert radius.max() < 0.41 and radius.min() > 0.97 * 0.4 - 1e-9  # only outwards, not past
