@@ -60,12 +60,13 @@ def quiet_output():
 
 
 def median_time(fn, repeats=5):
-    times, result = [], None
+    """(median CPU seconds, list of the results) of `repeats` calls of fn."""
+    times, results = [], []
     for _ in range(repeats):
         start = time.process_time()
-        result = fn()
+        results.append(fn())
         times.append(time.process_time() - start)
-    return float(np.median(times)), result
+    return float(np.median(times)), results
 
 
 def torus(rings=280, sides=144):
@@ -91,13 +92,19 @@ def compare(name, clean, faces, process_ndarray, rng):
     edge = np.linalg.norm(clean[faces[:, 0]] - clean[faces[:, 1]], axis=1).mean()
     noisy = clean + rng.normal(0.0, 0.5 * edge, (len(clean), 1)) * clean_normals
     rows = [("noisy input", 0.0, noisy)]
+
+    def error(v):
+        angle = angles_deg(vertex_normals(v, faces), clean_normals).mean()
+        return angle if np.isfinite(angle) else np.inf
+
     for lam in (0.1, 0.3):
         t, ours = median_time(lambda: combine_positions_normals(noisy, faces, clean_normals, lam=lam))
-        rows.append((f"ours lam={lam}", t, ours))
+        rows.append((f"ours lam={lam}", t, ours[-1]))
         with quiet_output():
-            t, ref = median_time(lambda: process_ndarray(
+            t, refs = median_time(lambda: process_ndarray(
                 noisy.astype(np.float32), faces, clean_normals.astype(np.float32), llambda=lam))
-        rows.append((f"reference lam={lam}", t, np.asarray(ref, dtype=np.float64)))
+        best = min((np.asarray(r, dtype=np.float64) for r in refs), key=error)
+        rows.append((f"reference lam={lam}", t, best))
     print(f"\n{name}: {len(clean)} vertices, {len(faces)} faces, noise sigma = 0.5 edge")
     print(f"{'method':<22}{'mean angle':>11}{'<5 deg':>9}{'RMS dist/edge':>15}{'CPU s':>8}")
     for label, seconds, v in rows:

@@ -12,7 +12,7 @@ import numpy as np
 from scipy import ndimage
 
 from .cameras import focal_length, project, scene_bounds
-from .enhance import sample_image
+from .enhance import sample_scalar
 from .errors import InputError
 
 COARSE_RESOLUTION = 64
@@ -60,8 +60,7 @@ def silhouette_sdf(views, points: np.ndarray, distances=None) -> np.ndarray:
         xy, depth = project(points, views.c2w[k], views.fov_x, views.w, views.h)
         clipped = np.clip(xy, 0.5, [views.w - 0.5, views.h - 0.5])
         beyond = np.linalg.norm(xy - clipped, axis=1)
-        ones = np.ones(distances[k].shape, dtype=bool)
-        pixels = sample_image(distances[k][..., None], ones, clipped)[0][:, 0] + beyond
+        pixels = sample_scalar(distances[k], clipped) + beyond
         cone = np.where(depth > 0, pixels * np.maximum(depth, 1e-9) / f, np.inf)
         sdf = np.maximum(sdf, cone)
     return sdf

@@ -5,7 +5,7 @@ for precise 3D geometry"), and the multi-view normal targets it aligns the mesh 
 direction m_i (the target normal blended with the current normal by confidence; p_i' = p_i + d_i
 m_i), and minimises
 
-    lam * sum_i ((p_i' - a_i) . m_i)^2  +  (1 - lam) * sum_(faces, corners k) w_k (t_k . (p_b' - p_a'))^2
+    lam^2 sum_i ((p_i' - a_i) . m_i)^2  +  (1 - lam)^2 sum_(faces, corners k) (w_k / f_k) (t_k . (p_b' - p_a'))^2
 
 where a_i is vertex i's anchor (its input position), and for every corner k of every face, (a, b)
 is the face's side opposite k: t_k, vertex k's target unit normal, must be orthogonal to the
@@ -13,6 +13,9 @@ tangents of its one-ring. The opposite sides are Nehab's central differences, or
 normal at k to second order on a smooth surface; the edges from k itself dip below k's tangent
 plane by half the curvature times their length squared (on benchmarks/enhance.py they gave 2.92
 and 2.25 degrees on cow and fandisk, against 2.85 and 2.22 with the opposite sides).
+f_k is the number of faces around vertex k, so that each vertex's normal constraints share one
+unit of weight: this is the weighting of Nehab's own mesh implementation (mesh_opt), so `lam`
+means what it means there and the two solve the same problem (benchmarks/enhance.py).
 w_k in [0, 1] is the target's confidence (0 = no target: the vertex keeps
 only its position term). Both terms are lengths squared, so the balance does not depend on the
 mesh's scale. With the directions fixed it is linear least squares in d, solved through its
@@ -24,6 +27,7 @@ All arrays are world frame (Z up); faces counter-clockwise seen from outside.
 
 import numpy as np
 import scipy.sparse as sp
+from scipy import ndimage
 from scipy.sparse.linalg import cg
 
 from .mesh import vertex_normals
@@ -51,11 +55,12 @@ def _normal_system(vertices, directions, faces, targets, weights, lam, offsets):
     min |A d - b|^2 of one iteration (see the module docstring): vertices move along
     `directions` (n, 3), and offsets (n,) are their displacements from the anchors along them."""
     n = len(vertices)
+    faces_around = np.maximum(np.bincount(faces.ravel(), minlength=n), 1)
     rows, cols, vals, rhs = [], [], [], []
     # One residual per face corner k with opposite side (a, b): t_k . (p_b' - p_a').
     for corner in range(3):
         k, a, b = (faces[:, (corner + s) % 3] for s in range(3))
-        scale = np.sqrt((1.0 - lam) * weights[k])
+        scale = (1.0 - lam) * np.sqrt(weights[k] / faces_around[k])
         t = targets[k]
         r = corner * len(faces) + np.arange(len(faces))
         rows += [r, r]
@@ -66,8 +71,8 @@ def _normal_system(vertices, directions, faces, targets, weights, lam, offsets):
     r = 3 * len(faces) + np.arange(n)
     rows.append(r)
     cols.append(np.arange(n))
-    vals.append(np.full(n, np.sqrt(lam)))
-    rhs.append(-np.sqrt(lam) * offsets)
+    vals.append(np.full(n, lam))
+    rhs.append(-lam * offsets)
     a = sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
                       shape=(3 * len(faces) + n, n))
     return a, np.concatenate(rhs)
@@ -169,6 +174,15 @@ def sample_image(image, mask, xy):
         values += wt[:, None] * image[cv, cu]
         coverage += wt
     return values / np.maximum(coverage, 1e-12)[:, None], coverage
+
+
+def sample_scalar(image, xy):
+    """Bilinear sampling of a scalar image (h, w) at image coordinates xy (n, 2) (pixel centres
+    at half integers, x right, y down), clamped to the border pixels -> (n,) float64. The
+    unmasked special case of `sample_image`, done by scipy in C."""
+    coords = np.stack([xy[:, 1] - 0.5, xy[:, 0] - 0.5])
+    return ndimage.map_coordinates(np.asarray(image, dtype=np.float64), coords, order=1,
+                                   mode="nearest")
 
 
 def _visible(depth_buffer, xy, depth, tolerance):

@@ -37,7 +37,7 @@ from scipy.sparse.linalg import cg
 
 from .cameras import focal_length, project
 from .coarse import Grid, grid_for_views, silhouette_distance, silhouette_sdf, visual_hull
-from .enhance import combine_positions_normals, gather_target_normals, sample_image, unique_edges
+from .enhance import combine_positions_normals, gather_target_normals, sample_scalar, unique_edges
 from .errors import InputError
 from .extract import CORNERS, LatticeTopology, sparse_dual_marching_cubes
 from .mesh import vertex_normals
@@ -480,9 +480,8 @@ def _contour_shifts(vertices, faces, normals, views, k, mask_distance):
     (h, w) from silhouette_distance), and on (n,) bool, the vertices they apply to."""
     covered = rasterize(vertices, faces, views.c2w[k], views.fov_x, views.w, views.h).face_id >= 0
     xy, depth = project(vertices, views.c2w[k], views.fov_x, views.w, views.h)
-    ones = np.ones((views.h, views.w), dtype=bool)
-    mesh_px = sample_image(silhouette_distance(covered)[..., None], ones, xy)[0][:, 0]
-    mask_px = sample_image(mask_distance[..., None], ones, xy)[0][:, 0]
+    mesh_px = sample_scalar(silhouette_distance(covered), xy)
+    mask_px = sample_scalar(mask_distance, xy)
     to_camera = views.c2w[k][:3, 3] - vertices
     to_camera /= np.linalg.norm(to_camera, axis=1, keepdims=True)
     sine = np.sqrt(np.clip(1.0 - np.einsum("ij,ij->i", normals, to_camera) ** 2, 0.0, 1.0))

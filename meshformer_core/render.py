@@ -22,7 +22,8 @@ from .mesh import Mesh, face_normals
 from .views import ViewSet
 
 NEAR = 1e-4  # metres: nearer vertices drop their triangle
-CHUNK = 1 << 21  # candidate pixels per batch: bounds memory to ~100 MB whatever the triangles
+CHUNK = 1 << 21  # candidate pixels per batch: bounds memory to ~200 MB whatever the triangles
+SMALL_BOX = 16  # bounding boxes of at most this many pixels are tested whole, larger ones by spans
 # Pixel centres exactly on a shared edge must not fall through both triangles through round-off:
 # edges are widened by this (barycentric units); the z-buffer then picks one of the two.
 EDGE_EPS = 1e-9
@@ -48,66 +49,79 @@ def _screen_triangles(vertices, faces, c2w, fov_x, w, h):
     """Project the faces to the screen.
 
     Returns keep (m',) int64 indices of the faces that survive (in front of NEAR, non-degenerate
-    on screen), xy (m', 3, 2) float64 screen coordinates, inv_z (m', 3) float64 = 1 / depth.
+    on screen) and their corners' screen x (3, m'), y (3, m') and inverse depth (3, m') float64.
+    Corners come first and faces last throughout the rasteriser: numpy is slow on a short
+    trailing axis, fast on long contiguous rows.
     """
     cam = world_to_camera(vertices, c2w)
     depth = -cam[:, 2]
     f = focal_length(fov_x, w)
-    front = np.all(depth[faces] > NEAR, axis=1)
-    keep = np.flatnonzero(front)
-    tri = faces[keep]
-    z = depth[tri]
-    xy = np.stack([w / 2.0 + f * cam[tri, 0] / z, h / 2.0 - f * cam[tri, 1] / z], axis=-1)
-    e1, e2 = xy[:, 1] - xy[:, 0], xy[:, 2] - xy[:, 0]
-    area = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]
-    good = np.abs(area) > 1e-12
-    return keep[good], xy[good], 1.0 / z[good]
+    corners = np.asarray(faces).T  # (3, m)
+    front = depth > NEAR
+    keep = np.flatnonzero(front[corners[0]] & front[corners[1]] & front[corners[2]])
+    corners = corners[:, keep]
+    with np.errstate(divide="ignore", invalid="ignore"):  # vertices behind the camera
+        inv_depth = 1.0 / depth
+        x = (w / 2.0 + f * cam[:, 0] * inv_depth)[corners]
+        y = (h / 2.0 - f * cam[:, 1] * inv_depth)[corners]
+    area = (x[1] - x[0]) * (y[2] - y[0]) - (y[1] - y[0]) * (x[2] - x[0])
+    good = np.flatnonzero(np.abs(area) > 1e-12)
+    return keep[good], x[:, good], y[:, good], inv_depth[corners[:, good]]
 
 
-def _pixel_boxes(xy, w, h):
-    """Inclusive pixel index ranges (m, 2) int64 of the columns and rows whose centres the
-    triangles' bounding boxes contain (empty ranges have hi < lo)."""
-    lo = np.ceil(xy.min(axis=1) - 0.5)
-    hi = np.floor(xy.max(axis=1) - 0.5)
+def _pixel_boxes(x, y, w, h):
+    """Inclusive pixel index ranges lo, hi (2, m) int64 (columns, rows) of the pixel centres that
+    the triangles' bounding boxes contain (empty ranges have hi < lo); x, y (3, m) corners."""
+    low = [np.minimum(np.minimum(c[0], c[1]), c[2]) for c in (x, y)]
+    high = [np.maximum(np.maximum(c[0], c[1]), c[2]) for c in (x, y)]
+    lo, hi = np.ceil(np.stack(low) - 0.5), np.floor(np.stack(high) - 0.5)
     lo = np.maximum(lo, 0).astype(np.int64)
-    hi = np.minimum(hi, [w - 1, h - 1]).astype(np.int64)
+    hi = np.minimum(hi, [[w - 1], [h - 1]]).astype(np.int64)
     return lo, hi
 
 
-def _edge_coefficients(xy):
-    """Affine maps from pixel coordinates to screen-space barycentrics.
+def _planes(x, y, inv_z):
+    """Affine maps from pixel coordinates to screen-space barycentrics and inverse depth.
 
-    xy (m, 3, 2) -> coef (m, 3, 3) float64 with b_k = coef[:, k, 0] x + coef[:, k, 1] y +
-    coef[:, k, 2]: the edge function of the edge opposite vertex k over twice the area, so that
-    b sums to 1 and b_k = 1 at vertex k.
+    x, y, inv_z (3, m) corners -> planes (4, 3, m) float64 with q_k = planes[k, 0] x +
+    planes[k, 1] y + planes[k, 2]: for k < 3 the edge function of the edge opposite vertex k over
+    twice the area (b sums to 1, b_k = 1 at vertex k); q_3 = sum_k b_k inv_z_k, the inverse
+    depth, affine on the screen under perspective.
     """
-    pi, pj = np.roll(xy, -1, axis=1), np.roll(xy, -2, axis=1)  # the two other vertices of k
-    e = pj - pi
-    area2 = (e[:, 0, 0] * (xy[:, 0, 1] - pi[:, 0, 1]) - e[:, 0, 1] * (xy[:, 0, 0] - pi[:, 0, 0]))
+    xi, yi = x[[1, 2, 0]], y[[1, 2, 0]]  # the two other vertices of k: i and j
+    ex, ey = x[[2, 0, 1]] - xi, y[[2, 0, 1]] - yi
+    area2 = ex[0] * (y[0] - yi[0]) - ey[0] * (x[0] - xi[0])
     # b_k = (e_x (y - y_i) - e_y (x - x_i)) / area2
-    coef = np.stack([-e[..., 1], e[..., 0], e[..., 1] * pi[..., 0] - e[..., 0] * pi[..., 1]],
-                    axis=2)
-    return coef / area2[:, None, None]
+    edges = np.stack([-ey, ex, ey * xi - ex * yi], axis=1) / area2  # (3, 3, m)
+    depth = np.einsum("kim,km->im", edges, inv_z)
+    return np.concatenate([edges, depth[None]], axis=0)
 
 
-def _spans(lo, hi, coef, inv_z):
-    """Scanline spans of the triangles: for every pixel row of every bounding box, the columns
-    whose centres may lie inside the triangle.
+def _box_pixels(faces, lo, hi):
+    """Every pixel of the given triangles' bounding boxes: faces (f,) int64 indices into lo/hi
+    -> face (c,), row (c,), col (c,) int64."""
+    width = hi[0, faces] - lo[0, faces] + 1
+    area = width * (hi[1, faces] - lo[1, faces] + 1)
+    face = np.repeat(faces, area)
+    local = np.arange(len(face)) - np.repeat(np.cumsum(area) - area, area)
+    width = np.repeat(width, area)
+    return face, lo[1, face] + local // width, lo[0, face] + local % width
 
-    Each barycentric is affine in x along a row, b_k = A_k x + D_k, and so is the inverse depth
-    (perspective), so a span carries everything its pixels need. Returns face (s,) int64 (into
-    coef), row (s,) int64, first column (s,) int64, count (s,) int64 (> 0) and table (s, 8)
-    float64 =
-    (A_0, A_1, A_2, A_z, D_0, D_1, D_2, D_z); the column range is widened by up to one pixel on
-    each side so that round-off never loses a pixel (the exact test comes later).
+
+def _spans(faces, lo, hi, planes):
+    """Scanline spans of the given triangles: for every pixel row of their bounding boxes, the
+    columns whose centres may lie inside the triangle.
+
+    Each barycentric is affine in x along a row, b_k = A_k x + D_k, so the span is where all
+    three are >= 0. Returns face (s,) int64, row (s,) int64, first column (s,) int64 and count
+    (s,) int64 (> 0); the column range is widened by up to one pixel on each side so that
+    round-off never loses a pixel (the exact test comes later).
     """
-    heights = hi[:, 1] - lo[:, 1] + 1
-    face = np.repeat(np.arange(len(heights)), heights)
-    first = np.cumsum(heights) - heights
-    row = lo[face, 1] + np.arange(len(face)) - first[face]
-    y = row + 0.5
-    a = coef[face, :, 0]
-    d = coef[face, :, 1] * y[:, None] + coef[face, :, 2]
+    heights = hi[1, faces] - lo[1, faces] + 1
+    face = np.repeat(faces, heights)
+    row = lo[1, face] + np.arange(len(face)) - np.repeat(np.cumsum(heights) - heights, heights)
+    a = planes[:3, 0, face].T
+    d = (planes[:3, 1, face] * (row + 0.5) + planes[:3, 2, face]).T
     with np.errstate(divide="ignore", invalid="ignore"):
         bound = -d / a
     left = np.where(a > 0, bound, -np.inf)
@@ -115,42 +129,54 @@ def _spans(lo, hi, coef, inv_z):
     right = np.where(a < 0, bound, np.inf)
     right = np.where((a == 0) & (d < -EDGE_EPS), -np.inf, right)  # an edge parallel to the row
     right = np.minimum(np.minimum(right[:, 0], right[:, 1]), right[:, 2])
-    c0 = np.clip(np.floor(left - 0.5), lo[face, 0], hi[face, 0] + 1).astype(np.int64)
-    c1 = np.clip(np.ceil(right - 0.5), lo[face, 0] - 1, hi[face, 0]).astype(np.int64)
+    c0 = np.clip(np.floor(left - 0.5), lo[0, face], hi[0, face] + 1).astype(np.int64)
+    c1 = np.clip(np.ceil(right - 0.5), lo[0, face] - 1, hi[0, face]).astype(np.int64)
     count = c1 - c0 + 1
-    az = np.einsum("sk,sk->s", a, inv_z[face])
-    dz = np.einsum("sk,sk->s", d, inv_z[face])
-    table = np.concatenate([a, az[:, None], d, dz[:, None]], axis=1)
     ok = count > 0
-    return face[ok], row[ok], c0[ok], count[ok], table[ok]
+    return face[ok], row[ok], c0[ok], count[ok]
 
 
-def _span_chunks(count):
-    """Split spans into consecutive ranges [start, stop) of at most ~CHUNK candidates (a
-    single span, at most one image row, may exceed it)."""
-    ends = np.cumsum(count)
+def _batches(sizes):
+    """Split items of the given sizes (n,) into consecutive ranges [start, stop) of at most ~CHUNK
+    in total (a single item may exceed it)."""
+    if not len(sizes):
+        return []
+    ends = np.cumsum(sizes)
     cuts = np.searchsorted(ends, np.arange(CHUNK, int(ends[-1]), CHUNK), side="right")
-    bounds = np.unique(np.concatenate([[0], cuts, [len(count)]]))
+    bounds = np.unique(np.concatenate([[0], cuts, [len(sizes)]]))
     return zip(bounds[:-1], bounds[1:])
 
 
-def _depth_keys(face, row, c0, count, table, w):
-    """Candidate pixels of some spans -> flat pixel index (c,) int64 and packed z-buffer key
-    (c,) int64: float32 depth bits << 32 | face for pixel centres inside their triangle (edges
-    included), _NO_KEY outside (positive float32 bit patterns order like the floats)."""
-    span = np.repeat(np.arange(len(count)), count)
-    col = c0[span] + np.arange(len(span)) - (np.cumsum(count) - count)[span]
-    t = table[span]
-    x = col + 0.5
-    # Column by column: numpy reduces a short trailing axis slowly.
-    inside = t[:, 0] * x + t[:, 4] >= -EDGE_EPS
-    inside &= t[:, 1] * x + t[:, 5] >= -EDGE_EPS
-    inside &= t[:, 2] * x + t[:, 6] >= -EDGE_EPS
+def _candidates(lo, hi, planes):
+    """Candidate pixels of all triangles, in chunks of bounded size (one huge triangle is as
+    safe as many small ones): yields face (c,), row (c,), col (c,) int64.
+
+    A triangle whose bounding box holds at most SMALL_BOX pixels offers them all (at a pixel or
+    two per triangle, the typical case, finding its exact spans costs more than testing the few
+    extra pixels); larger ones offer their scanline spans."""
+    area = (hi[0] - lo[0] + 1) * (hi[1] - lo[1] + 1)
+    small = np.flatnonzero(area <= SMALL_BOX)
+    for a, b in _batches(area[small]):
+        yield _box_pixels(small[a:b], lo, hi)
+    face, row, c0, count = _spans(np.flatnonzero(area > SMALL_BOX), lo, hi, planes)
+    for a, b in _batches(count):
+        n = count[a:b]
+        span = np.repeat(np.arange(a, b), n)
+        yield face[span], row[span], c0[span] + np.arange(len(span)) - np.repeat(np.cumsum(n) - n, n)
+
+
+def _depth_keys(face, row, col, planes, w):
+    """Candidate pixels -> flat pixel index (c,) int64 and packed z-buffer key (c,) int64:
+    float32 depth bits << 32 | face for pixel centres inside their triangle (edges included),
+    _NO_KEY outside (positive float32 bit patterns order like the floats)."""
+    x, y = col + 0.5, row + 0.5
+    value = [(p[0][face] * x + p[1][face] * y + p[2][face]) for p in planes]
+    inside = (value[0] >= -EDGE_EPS) & (value[1] >= -EDGE_EPS) & (value[2] >= -EDGE_EPS)
     with np.errstate(divide="ignore", invalid="ignore"):  # outside candidates may divide by 0
-        depth = 1.0 / (t[:, 3] * x + t[:, 7])
+        depth = 1.0 / value[3]
     bits = depth.astype(np.float32).view(np.int32).astype(np.int64)
-    key = np.where(inside, (bits << 32) | face[span], _NO_KEY)
-    return row[span] * w + col, key
+    key = np.where(inside, (bits << 32) | face, _NO_KEY)
+    return row * w + col, key
 
 
 def rasterize(vertices, faces, c2w, fov_x, w, h) -> Raster:
@@ -161,21 +187,19 @@ def rasterize(vertices, faces, c2w, fov_x, w, h) -> Raster:
     """
     vertices = np.asarray(vertices, dtype=np.float64)
     faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
-    keep, xy, inv_z = _screen_triangles(vertices, faces, c2w, fov_x, w, h)
-    lo, hi = _pixel_boxes(xy, w, h)
-    visible = np.all(hi >= lo, axis=1)
-    keep, xy, inv_z, lo, hi = keep[visible], xy[visible], inv_z[visible], lo[visible], hi[visible]
-    coef = _edge_coefficients(xy)
+    keep, x, y, inv_z = _screen_triangles(vertices, faces, c2w, fov_x, w, h)
+    lo, hi = _pixel_boxes(x, y, w, h)
+    visible = np.flatnonzero((hi[0] >= lo[0]) & (hi[1] >= lo[1]))
+    keep, inv_z, lo, hi = keep[visible], inv_z[:, visible], lo[:, visible], hi[:, visible]
+    planes = _planes(x[:, visible], y[:, visible], inv_z)
     zbuf = np.full(h * w, _NO_KEY, dtype=np.int64)
-    face, row, c0, count, table = _spans(lo, hi, coef, inv_z)
-    if len(count):
-        for a, b in _span_chunks(count):
-            pixel, key = _depth_keys(face[a:b], row[a:b], c0[a:b], count[a:b], table[a:b], w)
-            np.minimum.at(zbuf, pixel, key)
-    return _resolve(zbuf.reshape(h, w), keep, coef, inv_z)
+    for face, row, col in _candidates(lo, hi, planes):
+        pixel, key = _depth_keys(face, row, col, planes, w)
+        np.minimum.at(zbuf, pixel, key)
+    return _resolve(zbuf.reshape(h, w), keep, planes, inv_z)
 
 
-def _resolve(zbuf, keep, coef, inv_z) -> Raster:
+def _resolve(zbuf, keep, planes, inv_z) -> Raster:
     """Turn the packed z-buffer (h, w) int64 into a Raster, recomputing the winners'
     perspective-correct barycentrics."""
     h, w = zbuf.shape
@@ -183,8 +207,8 @@ def _resolve(zbuf, keep, coef, inv_z) -> Raster:
     local = (zbuf[hit] & 0xFFFFFFFF).astype(np.int64)
     rows, cols = np.nonzero(hit)
     p = np.stack([cols + 0.5, rows + 0.5, np.ones(len(rows))], axis=1)
-    b = np.einsum("cki,ci->ck", coef[local], p) * inv_z[local]
-    depth_hit = 1.0 / b.sum(axis=1)
+    b = np.einsum("kic,ci->ck", planes[:3, :, local], p) * inv_z[:, local].T
+    depth_hit = 1.0 / (b[:, 0] + b[:, 1] + b[:, 2])
     face_id = np.full((h, w), -1, dtype=np.int64)
     face_id[hit] = keep[local]
     bary = np.zeros((h, w, 3), dtype=np.float32)
