@@ -98,3 +98,33 @@ def test_untargeted_vertices_return_to_their_anchor():
     out = combine_positions_normals(lifted, faces, vertex_normals(clean, faces),
                                     np.zeros(len(clean)), lam=0.1, anchor=clean)
     assert np.abs(out - clean).max() < 1e-3  # from 0.02: only the tangential part of the normals stays
+
+
+def test_one_solve_minimises_the_documented_energy():
+    # Built independently, row by row, from the module docstring: lam^2 per position,
+    # (1 - lam)^2 w_k / f_k per face corner k against its opposite side (a, b).
+    rng = np.random.default_rng(3)
+    v, faces = sphere(1)
+    v = v + rng.normal(0, 0.02, v.shape)
+    targets = vertex_normals(v + rng.normal(0, 0.05, v.shape), faces)
+    weights = rng.uniform(0.2, 1.0, len(v))
+    lam = 0.2
+    # One iteration moves along the directions of the input's normals blended with the targets.
+    normals = vertex_normals(v, faces)
+    m = weights[:, None] * targets + (1 - weights[:, None]) * normals
+    m /= np.linalg.norm(m, axis=1, keepdims=True)
+    around = np.bincount(faces.ravel(), minlength=len(v))
+    rows, rhs = [], []
+    for face in faces:
+        for c in range(3):
+            k, a, b = face[c], face[(c + 1) % 3], face[(c + 2) % 3]
+            s = (1 - lam) * np.sqrt(weights[k] / around[k])
+            row = np.zeros(len(v))
+            row[b] += s * targets[k] @ m[b]
+            row[a] -= s * targets[k] @ m[a]
+            rows.append(row)
+            rhs.append(-s * targets[k] @ (v[b] - v[a]))
+    a_matrix = np.vstack(rows + [lam * np.eye(len(v))])
+    d = np.linalg.lstsq(a_matrix, np.concatenate([rhs, np.zeros(len(v))]), rcond=None)[0]
+    out = combine_positions_normals(v, faces, targets, weights, lam=lam, iterations=1)
+    np.testing.assert_allclose(out, v + d[:, None] * m, atol=1e-6)

@@ -114,6 +114,21 @@ def test_huge_triangles_are_chunked_without_changing_the_image(monkeypatch):
     np.testing.assert_array_equal(chunked.bary, full.bary)
 
 
+@pytest.mark.parametrize("subdivisions", [2, 5])
+def test_whole_boxes_and_scanline_spans_give_the_same_image(monkeypatch, subdivisions):
+    # Small triangles test their whole bounding box, large ones their spans: the split point
+    # must not change a pixel (every triangle by spans, then every triangle by its box).
+    v, f = _sphere(subdivisions)
+    c2w = np.array(layout.standard_cameras()[1])
+    default = render.rasterize(v, f, c2w, math.radians(30), 160, 120)
+    assert (default.face_id >= 0).sum() > 5000
+    for small_box in (0, 10 ** 9):
+        monkeypatch.setattr(render, "SMALL_BOX", small_box)
+        other = render.rasterize(v, f, c2w, math.radians(30), 160, 120)
+        np.testing.assert_array_equal(other.face_id, default.face_id)
+        np.testing.assert_array_equal(other.bary, default.bary)
+
+
 def test_100k_faces_at_320_pixels_rasterise_in_under_half_a_second():
     s = trimesh.creation.uv_sphere(radius=0.5, count=[158, 158])  # ~100k faces
     v, f = np.asarray(s.vertices), np.asarray(s.faces)
