@@ -1,16 +1,23 @@
-"""Stage 3: dual marching cubes (one vertex per sign-changing cell, quads across sign-changing edges).
+"""Stage 3: dual marching cubes (one vertex per surface patch of a cell, quads across
+sign-changing edges), after Nielsen 2004.
 
 Conventions: the SDF is negative inside. Samples sit on a lattice: lattice point (i, j, k) is at
 world position ``origin + voxel_size * (i, j, k)``; a *cell* is the cube whose lowest corner is a
-lattice point. Each cell with both signs among its 8 corners gets one vertex, the mean of the
-linearly interpolated zero crossings on its sign-changing edges. Each sign-changing lattice edge whose
-4 surrounding cells all exist gives one quad over their vertices, split along its shorter diagonal
-and ordered counter-clockwise seen from outside (its normal points from the negative end to the
+lattice point. The surface crosses a cell in one or more *patches*: the cell's sign-changing edges
+are linked through the cell's faces (on a face, the contour joins the two crossings around a
+corner that differs from the other three; on an ambiguous face, two diagonal corners inside and
+two outside, the asymptotic decider's saddle value says which pair of corners the contours cut
+off), and each closed loop of links is one patch. Each patch gets one vertex, the mean of the
+linearly interpolated zero crossings on its edges. One vertex per cell instead would join two
+sheets that pass through one cell (a thin part, a narrow gap) into non-manifold edges and folded
+triangles. Each sign-changing lattice edge whose 4 surrounding cells all exist gives one quad over
+the vertices of the patches that hold it in those cells, split along its shorter diagonal and
+ordered counter-clockwise seen from outside (its normal points from the negative end to the
 positive end of the edge).
 
 Both entry points accept numpy arrays or torch tensors. With torch, the vertex positions are computed
 with torch operations from the SDF values, so they carry gradients to them (training uses this); the
-topology (which cells and faces exist) is discrete and computed from detached values.
+topology (which cells, patches and faces exist) is discrete and computed from detached values.
 """
 
 import numpy as np
@@ -19,6 +26,16 @@ import numpy as np
 CORNERS = np.array([[k & 1, (k >> 1) & 1, (k >> 2) & 1] for k in range(8)], dtype=np.int64)
 # The 12 cell edges as pairs of corner numbers that differ in exactly one axis bit.
 EDGES = np.array([(a, a | bit) for bit in (1, 2, 4) for a in range(8) if not a & bit], dtype=np.int64)
+# EDGE_OF[k, a]: the cell edge from corner k along axis a (k without bit a), -1 otherwise.
+EDGE_OF = np.full((8, 3), -1, dtype=np.int64)
+EDGE_OF[EDGES[:, 0], np.log2(EDGES[:, 1] - EDGES[:, 0]).astype(np.int64)] = np.arange(12)
+# The 6 cell faces as 4 corners in cyclic order (axis a fixed at side 0 or 1).
+FACES = np.array([[c | (s << a) for c in ((0, 1 << b, (1 << b) | (1 << d), 1 << d))]
+                  for a in range(3) for s in (0, 1)
+                  for b, d in [tuple(x for x in range(3) if x != a)]], dtype=np.int64)
+# FACE_EDGES[f, i]: the cell edge between corners i and i + 1 (cyclic) of face f.
+FACE_EDGES = np.array([[next(e for e, (p, q) in enumerate(EDGES) if {p, q} == {f[i], f[(i + 1) % 4]})
+                        for i in range(4)] for f in FACES], dtype=np.int64)
 
 
 class _LatticeIndex:
@@ -61,16 +78,69 @@ def _constant_like(values, array: np.ndarray):
     return array
 
 
-def _cell_vertices(corner_values, cells: np.ndarray, origin, voxel_size: float):
-    """World positions (c, 3) of the vertices of active cells.
+def _patch_labels(case: int, joined: int) -> np.ndarray:
+    """Patch number (12,) int64 of each cell edge, -1 where the edge does not cross.
 
-    corner_values (c, 8) numpy or torch: SDF at each cell's corners (CORNERS order);
-    cells (c, 3) int64 lowest-corner lattice coordinates. Differentiable in `corner_values`.
+    case: bit k set when corner k is inside; joined: bit f set when face f is ambiguous and its
+    saddle is inside, so that its two inside corners are connected across it.
     """
-    v0, v1 = corner_values[:, EDGES[:, 0]], corner_values[:, EDGES[:, 1]]  # (c, 12)
-    v0_np, v1_np = _to_numpy(v0), _to_numpy(v1)
-    crossing_np = (v0_np < 0) != (v1_np < 0)
-    crossing = _constant_like(corner_values, crossing_np)
+    inside = [(case >> k) & 1 for k in range(8)]
+    crosses = [inside[p] != inside[q] for p, q in EDGES]
+    parent = list(range(12))
+
+    def root(e):
+        while parent[e] != e:
+            e = parent[e]
+        return e
+
+    for f, (corners, edges) in enumerate(zip(FACES, FACE_EDGES)):
+        flags = [inside[c] for c in corners]
+        crossing = [e for e in edges if crosses[e]]
+        if len(crossing) == 2:
+            parent[root(crossing[0])] = root(crossing[1])
+        elif len(crossing) == 4:  # ambiguous: the contours cut off the corners not joined
+            for i in range(4):
+                if flags[i] != (joined >> f) & 1:
+                    parent[root(edges[i - 1])] = root(edges[i])  # the two sides of corner i
+    roots = sorted({root(e) for e in range(12) if crosses[e]})
+    return np.array([roots.index(root(e)) if crosses[e] else -1 for e in range(12)])
+
+
+_PATCHES = {}  # (case | joined << 8) -> _patch_labels, filled on demand
+
+
+def cell_patches(corner_values: np.ndarray) -> np.ndarray:
+    """Patch number (c, 12) int64 of each edge of each cell, -1 where it does not cross.
+
+    corner_values (c, 8) float: SDF at the cells' corners (CORNERS order), negative inside.
+    """
+    inside = corner_values < 0
+    case = (inside * (1 << np.arange(8))).sum(axis=1)
+    joined = np.zeros(len(corner_values), dtype=np.int64)
+    for f, (c0, c1, c2, c3) in enumerate(FACES):
+        v0, v1, v2, v3 = (corner_values[:, c] for c in (c0, c1, c2, c3))
+        ambiguous = (inside[:, c0] == inside[:, c2]) & (inside[:, c1] == inside[:, c3]) \
+            & (inside[:, c0] != inside[:, c1])
+        with np.errstate(divide="ignore", invalid="ignore"):
+            saddle = (v0 * v2 - v1 * v3) / (v0 + v2 - v1 - v3)
+        joined |= (ambiguous & (saddle < 0)).astype(np.int64) << f
+    keys, inverse = np.unique(case | (joined << 8), return_inverse=True)
+    for key in keys:
+        if int(key) not in _PATCHES:
+            _PATCHES[int(key)] = _patch_labels(int(key) & 0xFF, int(key) >> 8)
+    return np.stack([_PATCHES[int(k)] for k in keys])[inverse.reshape(-1)]
+
+
+def _patch_vertices(corner_values, cells: np.ndarray, members: np.ndarray, origin,
+                    voxel_size: float):
+    """World positions (v, 3) of patch vertices: the mean zero crossing of each patch's edges.
+
+    corner_values (v, 8) numpy or torch: SDF at the corners of each vertex's cell (CORNERS
+    order); cells (v, 3) int64 those cells' lowest-corner lattice coordinates; members (v, 12)
+    bool, the patch's edges. Differentiable in `corner_values`.
+    """
+    v0, v1 = corner_values[:, EDGES[:, 0]], corner_values[:, EDGES[:, 1]]  # (v, 12)
+    crossing = _constant_like(corner_values, members)
     # Denominators of edges without a crossing are replaced so that no 0/0 poisons the gradient.
     if _is_torch(corner_values):
         import torch
@@ -80,8 +150,8 @@ def _cell_vertices(corner_values, cells: np.ndarray, origin, voxel_size: float):
         t = np.where(crossing, v0 / np.where(crossing, v0 - v1, 1.0), 0.0)
     start = _constant_like(corner_values, CORNERS[EDGES[:, 0]].astype(np.float64))  # (12, 3)
     step = _constant_like(corner_values, (CORNERS[EDGES[:, 1]] - CORNERS[EDGES[:, 0]]).astype(np.float64))
-    local = start[None] + t[..., None] * step[None]  # (c, 12, 3) in cell units
-    weights = _constant_like(corner_values, crossing_np.astype(np.float64))
+    local = start[None] + t[..., None] * step[None]  # (v, 12, 3) in cell units
+    weights = _constant_like(corner_values, members.astype(np.float64))
     mean = (local * weights[..., None]).sum(1) / weights.sum(1)[:, None]
     base = _constant_like(corner_values, cells.astype(np.float64) * voxel_size
                           + np.asarray(origin, dtype=np.float64))
@@ -119,19 +189,26 @@ class LatticeTopology:
         self.rings = np.stack(rings).astype(np.int32)
 
 
-def _quads(topology: LatticeTopology, inside: np.ndarray, vertex_of: np.ndarray) -> np.ndarray:
+def _quads(topology: LatticeTopology, inside: np.ndarray, vertex_at) -> np.ndarray:
     """Quads (q, 4) of vertex numbers, counter-clockwise seen from outside: one per sign-changing
-    lattice edge whose four surrounding cells all exist. inside (p,) bool (SDF < 0), vertex_of
-    (p,) the vertex number of each point's cell (-1 when that cell is not active)."""
+    lattice edge whose four surrounding cells all exist. inside (p,) bool (SDF < 0);
+    vertex_at(cells (e,) point rows, edges (e,) cell edge numbers) -> the vertex numbers of the
+    patches that hold those edges in those cells."""
     quads = []
+    eye = np.eye(3, dtype=np.int64)
     for a in range(3):
+        b, c = (a + 1) % 3, (a + 2) % 3
         other = topology.neighbours[a]
         has = other >= 0
         changes = np.zeros(len(inside), dtype=bool)
         changes[has] = inside[has] != inside[other[has]]
         ring = topology.rings[a][changes]  # (e, 4)
         complete = np.all(ring >= 0, axis=1)
-        verts = vertex_of[ring[complete]]
+        ring = ring[complete].astype(np.int64)
+        # The lattice edge starts at corner -offset of each ring cell (offsets as in rings).
+        starts = [eye[b] + eye[c], eye[c], np.zeros(3, dtype=np.int64), eye[b]]
+        verts = np.stack([vertex_at(ring[:, r], np.full(len(ring), EDGE_OF[k @ [1, 2, 4], a]))
+                          for r, k in enumerate(starts)], axis=1)
         # Outward is towards the positive end: flip the quads whose start point is outside.
         flip = ~inside[changes][complete]
         verts[flip] = verts[flip][:, ::-1]
@@ -167,12 +244,24 @@ def sparse_dual_marching_cubes(points, sdf, origin, voxel_size: float, topology=
     active = topology.complete & corner_inside.any(axis=1) & ~corner_inside.all(axis=1)
     if not active.any():
         return _empty_like(sdf)
-    cells, rows = topology.points[active], topology.corners[active].astype(np.int64)
-    vertices = _cell_vertices(sdf.reshape(-1)[_constant_like(sdf, rows)] if _is_torch(sdf)
-                              else values_np[rows].astype(np.float64), cells, origin, voxel_size)
-    vertex_of = np.full(len(inside), -1, dtype=np.int64)
-    vertex_of[active] = np.arange(int(active.sum()))
-    faces = _split_quads(_quads(topology, inside, vertex_of), _to_numpy(vertices).astype(np.float64))
+    rows = topology.corners[active].astype(np.int64)  # (c, 8) corner point rows
+    patches = cell_patches(values_np[rows])  # (c, 12)
+    counts = patches.max(axis=1) + 1
+    first = np.cumsum(counts) - counts  # vertex number of each active cell's patch 0
+    cell = np.repeat(np.arange(len(rows)), counts)
+    members = patches[cell] == (np.arange(len(cell)) - first[cell])[:, None]
+    corner_rows = rows[cell]
+    vertices = _patch_vertices(sdf.reshape(-1)[_constant_like(sdf, corner_rows)] if _is_torch(sdf)
+                               else values_np[corner_rows].astype(np.float64),
+                               topology.points[active][cell], members, origin, voxel_size)
+    cell_of = np.full(len(inside), -1, dtype=np.int64)
+    cell_of[active] = np.arange(len(rows))
+
+    def vertex_at(points, edges):
+        c = cell_of[points]
+        return first[c] + patches[c, edges]
+
+    faces = _split_quads(_quads(topology, inside, vertex_at), _to_numpy(vertices).astype(np.float64))
     return vertices, _constant_like(sdf, faces)
 
 

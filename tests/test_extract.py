@@ -2,7 +2,8 @@ import numpy as np
 import pytest
 import torch
 
-from meshformer_core.extract import LatticeTopology, dual_marching_cubes, sparse_dual_marching_cubes
+from meshformer_core.extract import (LatticeTopology, cell_patches, dual_marching_cubes,
+                                     sparse_dual_marching_cubes)
 from meshformer_core.mesh import face_normals
 
 
@@ -47,6 +48,20 @@ def test_two_components_and_empty_grid():
     assert euler_characteristic(faces) == 4
     vertices, faces = dual_marching_cubes(np.ones((8, 8, 8)), origin, voxel)
     assert vertices.shape == (0, 3) and faces.shape == (0, 3)
+
+
+@pytest.mark.parametrize("second", [(1, 1, 0), (1, 1, 1)])
+def test_specks_that_share_only_a_cell_stay_separate_closed_surfaces(second):
+    # Two inside samples diagonal across a face (the decider's saddle is outside) or across a
+    # cell: one vertex per cell welds their two little surfaces at a shared vertex; one vertex
+    # per patch gives two separate closed manifolds.
+    sdf = np.ones((8, 8, 8))
+    sdf[3, 3, 3] = sdf[(3 + second[0], 3 + second[1], 3 + second[2])] = -0.1
+    vertices, faces = dual_marching_cubes(sdf, np.zeros(3), 0.1)
+    assert euler_characteristic(faces) == 4
+    assert len(vertices) == len(np.unique(faces)) == 2 * 8  # 8 cells around each sample
+    patches = cell_patches(np.where(np.arange(8)[None] % 7 == 0, -1.0, 1.0))  # corners 0 and 7
+    assert patches.max() == 1 and (patches[0] >= 0).sum() == 6
 
 
 def test_sparse_matches_dense_on_a_band():
