@@ -18,8 +18,8 @@ views in rounds; each round
      pixel uncovered (`restore_coverage`): wrong depth maps carve thin parts away.
 Then dual marching cubes extract the surface, Taubin smoothing removes the voxel ripples, and the
 Nehab enhancement (enhance.py, in passes with tangential relaxation between them) pulls the mesh
-onto the views' normals where they see it; each pass ends by pushing the mesh's outlines onto the
-masks' (`fit_silhouettes`). Unseen regions (the poles of the standard six views) keep the hull's
+onto the views' normals where they see it, taking back the moves that would fold triangles over
+(`undo_folds`); each pass ends by pushing the mesh's outlines onto the masks' (`fit_silhouettes`). Unseen regions (the poles of the standard six views) keep the hull's
 smooth closure.
 
 Frames: world (Z up); depth is -Z camera (cameras.py); lattice point (i, j, k) of the fine grid is at
@@ -40,7 +40,7 @@ from .coarse import Grid, grid_for_views, silhouette_distance, silhouette_sdf, v
 from .enhance import combine_positions_normals, gather_target_normals, sample_scalar, unique_edges
 from .errors import InputError
 from .extract import CORNERS, LatticeTopology, sparse_dual_marching_cubes
-from .mesh import vertex_normals
+from .mesh import face_normals, vertex_normals
 from .render import rasterize
 
 # coarse: resolution of the occupancy grid; factor: fine voxels per coarse voxel and axis;
@@ -66,6 +66,7 @@ SCALE_OFFSETS = np.linspace(-0.1, 0.1, 41)  # log-depth offsets tried (+-10%)
 COVERAGE_INSET = 1.0      # pixels inside a mask outline from which an uncovered pixel is restored
 COVERAGE_STEPS = 4        # fine voxels the fused surface may grow back to cover the masks (default)
 MIN_COMPONENT = 0.02      # connected components under this share of the faces are floaters
+FOLD_HALVINGS = 3         # times a folding step is halved before it is dropped (undo_folds)
 RELAX_ITERATIONS = 4      # tangential relaxation steps between two Nehab passes
 RELAX_STEP = 0.5          # share of the tangential step to the neighbours' centroid per step
 SILHOUETTE_ITERATIONS = 1  # rounds of pushing the mesh's outlines onto the masks' per Nehab pass
@@ -518,6 +519,28 @@ def fit_silhouettes(vertices, faces, views, distances, iterations=SILHOUETTE_ITE
     return v
 
 
+def undo_folds(before, after, faces, halvings=FOLD_HALVINGS):
+    """Take back the part of a step (before -> after, (n, 3) each) that folds triangles over.
+
+    A face whose normal turns by more than 90 degrees in the step has folded; its vertices'
+    moves are halved, up to `halvings` times, and then dropped, until no face of the step folds
+    (Nehab moves each vertex along its own direction, and where neighbouring directions cross,
+    on a thin part or a fold of the fused surface, a full step flips the small triangles between
+    them). Returns vertices (n, 3) float64.
+    """
+    before = np.asarray(before, dtype=np.float64)
+    step = np.asarray(after, dtype=np.float64) - before
+    start = face_normals(before, faces)
+    for attempt in range(halvings + 1):
+        moved = before + step
+        folded = np.einsum("ij,ij->i", face_normals(moved, faces), start) < 0
+        if not folded.any():
+            break
+        back = np.unique(faces[folded])
+        step[back] *= 0.5 if attempt < halvings else 0.0
+    return before + step
+
+
 def enhance_passes(vertices, faces, views, schedule, lam, distances=None, progress=None):
     """Nehab et al. 2005 in passes: schedule (passes, iterations per pass); before each pass the
     target normals are gathered afresh (visibility and sampling follow the moved surface) and,
@@ -533,8 +556,10 @@ def enhance_passes(vertices, faces, views, schedule, lam, distances=None, progre
         if p:
             vertices = tangential_relax(vertices, faces)
         targets, weights = gather_target_normals(vertices, faces, views)
-        vertices = combine_positions_normals(vertices, faces, targets, weights, lam=lam,
-                                             iterations=iterations)
+        moved = combine_positions_normals(vertices, faces, targets, weights, lam=lam,
+                                          iterations=iterations)
+        # Folds of earlier passes are relaxed away by the next; the last pass must not fold.
+        vertices = undo_folds(vertices, moved, faces) if p == passes - 1 else moved
         if distances is not None:
             vertices = fit_silhouettes(vertices, faces, views, distances)
     return vertices

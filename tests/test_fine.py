@@ -6,7 +6,7 @@ from meshformer_core.coarse import (Grid, grid_for_views, silhouette_distance, s
                                      visual_hull)
 from meshformer_core.enhance import subdivide as midpoint_subdivide
 from meshformer_core.errors import InputError
-from meshformer_core.mesh import Mesh
+from meshformer_core.mesh import Mesh, face_normals
 from meshformer_core.render import rasterize, render_view_set
 
 OCTAHEDRON_V = np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]], float)
@@ -83,6 +83,29 @@ def test_tangential_relaxation_evens_out_triangles_and_keeps_the_shape():
 
     assert edge_spread(relaxed) < 0.8 * edge_spread(distorted)  # measured 0.71
     assert np.abs(np.linalg.norm(relaxed, axis=1) - 0.4).max() < 0.004
+
+
+def test_undo_folds_takes_back_only_the_steps_that_flip_triangles():
+    # A flat grid; one vertex's step carries it across its neighbours (folding its fan over),
+    # the others move smoothly up. The fold is taken back, the rest of the step stays.
+    n = 9
+    x, y = np.meshgrid(np.arange(n, dtype=float), np.arange(n, dtype=float), indexing="ij")
+    before = np.stack([x.ravel(), y.ravel(), np.zeros(n * n)], axis=1)
+    i, j = np.meshgrid(np.arange(n - 1), np.arange(n - 1), indexing="ij")
+    a, b, c, d = (i * n + j).ravel(), ((i + 1) * n + j).ravel(), ((i + 1) * n + j + 1).ravel(), \
+        (i * n + j + 1).ravel()
+    faces = np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, d], 1)])
+    after = before + [0.0, 0.0, 0.1] * np.exp(-((before[:, :2] - 4) ** 2).sum(1) / 8)[:, None]
+    centre = 4 * n + 4
+    after[centre, :2] += 1.7  # past the diagonal neighbour: its fan folds
+    assert (np.einsum("ij,ij->i", face_normals(after, faces),
+                      face_normals(before, faces)) < 0).any()
+    out = fine.undo_folds(before, after, faces)
+    normals = face_normals(out, faces)
+    assert (normals[:, 2] > 0).all()
+    untouched = np.linalg.norm(before[:, :2] - 4, axis=1) > 2
+    np.testing.assert_allclose(out[untouched], after[untouched])
+    assert np.linalg.norm(out[centre] - before[centre]) < 0.5 * np.linalg.norm(after[centre] - before[centre])
 
 
 def test_silhouette_fit_pushes_a_shrunken_mesh_out_to_the_masks():
