@@ -64,6 +64,7 @@ SCALE_SAMPLES = 4000      # pixels per view that judge its depth scale against t
 SCALE_SLACK_PIXELS = 1.0  # distance outside a cone (pixels) that the scale search forgives
 SCALE_OFFSETS = np.linspace(-0.1, 0.1, 41)  # log-depth offsets tried (+-10%)
 COVERAGE_INSET = 1.0      # pixels inside a mask outline from which an uncovered pixel is restored
+COVERAGE_BLOCK = 3        # pixels per side of the blocks whose rays share one hull depth
 COVERAGE_STEPS = 4        # fine voxels the fused surface may grow back to cover the masks (default)
 MIN_COMPONENT = 0.02      # connected components under this share of the faces are floaters
 FOLD_HALVINGS = 3         # times a folding step is halved before it is dropped (undo_folds)
@@ -334,13 +335,21 @@ def fuse(views, world_points, depths, conf, hull_sdf, truncation, colours=False)
     return sdf, colour.astype(np.float32), normal.astype(np.float32)
 
 
-def uncovered_points(views, world_points, vertices, faces, distances, indices=None):
-    """Lattice points (p, 3) world that project, in one of the views `indices` (None: all), into
-    a mask pixel that the surface (vertices, faces) does not cover, more than COVERAGE_INSET
-    pixels inside the mask outline (distances (n, h, w) from silhouette_distance). Returns lost
-    (p,) bool and the views (list of ints) that have such pixels."""
+def uncovered_points(views, world_points, vertices, faces, distances, hull_sdf, depth_band,
+                     indices=None):
+    """Lattice points (p, 3) world to grow back: in one of the views `indices` (None: all), those
+    that project into a mask pixel that the surface (vertices, faces) does not cover, more than
+    COVERAGE_INSET pixels inside the mask outline (distances (n, h, w) from
+    silhouette_distance), and that lie in the deepest part of the hull along their ray: hull_sdf
+    (p,) within `depth_band` metres of its minimum over the points of the same
+    COVERAGE_BLOCK x COVERAGE_BLOCK pixel block. An uncovered ray misses the surface, so what it
+    lost is somewhere inside the hull along it; growing every point of the ray would also
+    inflate surfaces it passes near (ridges along the edges of the uncovered region), growing
+    its deepest part restores the lost part from its core. Returns lost (p,) bool and the views
+    (list of ints) that have such pixels."""
     lost = np.zeros(len(world_points), dtype=bool)
     open_views = []
+    blocks_x = -(-views.w // COVERAGE_BLOCK)
     for k in range(views.n) if indices is None else indices:
         covered = rasterize(vertices, faces, views.c2w[k], views.fov_x, views.w, views.h).face_id >= 0
         uncovered = views.mask[k] & ~covered & (distances[k] < -COVERAGE_INSET)
@@ -350,7 +359,11 @@ def uncovered_points(views, world_points, vertices, faces, distances, indices=No
         xy, depth = project(world_points, views.c2w[k], views.fov_x, views.w, views.h)
         col = np.clip(np.floor(xy[:, 0]).astype(np.int64), 0, views.w - 1)
         row = np.clip(np.floor(xy[:, 1]).astype(np.int64), 0, views.h - 1)
-        lost |= uncovered[row, col] & (depth > 0)
+        on_ray = np.flatnonzero(uncovered[row, col] & (depth > 0))
+        block = (row[on_ray] // COVERAGE_BLOCK) * blocks_x + col[on_ray] // COVERAGE_BLOCK
+        deepest = np.full(blocks_x * (-(-views.h // COVERAGE_BLOCK)), np.inf)
+        np.minimum.at(deepest, block, hull_sdf[on_ray])
+        lost[on_ray[hull_sdf[on_ray] <= deepest[block] + depth_band]] = True
     return lost, open_views
 
 
@@ -367,7 +380,8 @@ def restore_coverage(views, points, sdf, hull_sdf, sparse, distances, steps=COVE
     open_views = None
     for _ in range(steps):
         # Growing only adds surface: a view once covered stays covered.
-        lost, open_views = uncovered_points(views, world, vertices, faces, distances, open_views)
+        lost, open_views = uncovered_points(views, world, vertices, faces, distances, hull_sdf,
+                                            sparse.grid.voxel_size, open_views)
         if not lost.any():
             break
         sdf = np.where(lost, np.maximum(sdf - sparse.grid.voxel_size, hull_sdf), sdf)

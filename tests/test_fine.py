@@ -143,7 +143,8 @@ def test_restore_coverage_grows_a_carved_part_back_inside_the_hull():
 
     def uncovered(sdf):
         vertices, faces = fine._extract(points, sdf, sparse)
-        return fine.uncovered_points(views, world, vertices, faces, distances)[0].sum()
+        return fine.uncovered_points(views, world, vertices, faces, distances, hull_sdf,
+                                     sparse.grid.voxel_size)[0].sum()
 
     restored, vertices, faces = fine.restore_coverage(views, points, carved, hull_sdf, sparse,
                                                       distances)
