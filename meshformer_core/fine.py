@@ -15,7 +15,8 @@ views in rounds; each round
      points no view observes keep the hull's SDF, and the result is intersected with the hull, so
      that everything outside a mask is carved,
   4. grows the fused surface back, voxel by voxel and inside the hull, wherever it leaves a mask
-     pixel uncovered (`restore_coverage`): wrong depth maps carve thin parts away.
+     pixel uncovered (`restore_coverage`, from the deepest part of the hull along the pixel's
+     ray): wrong depth maps carve thin parts away.
 Then dual marching cubes extract the surface, Taubin smoothing removes the voxel ripples, and the
 Nehab enhancement (enhance.py, in passes with tangential relaxation between them) pulls the mesh
 onto the views' normals where they see it, taking back the moves that would fold triangles over
