@@ -19,9 +19,10 @@ views in rounds; each round
      ray): wrong depth maps carve thin parts away.
 Then dual marching cubes extract the surface, Taubin smoothing removes the voxel ripples, and the
 Nehab enhancement (enhance.py, in passes with tangential relaxation between them) pulls the mesh
-onto the views' normals where they see it, taking back the moves that would fold triangles over
-(`undo_folds`); each pass ends by pushing the mesh's outlines onto the masks' (`fit_silhouettes`). Unseen regions (the poles of the standard six views) keep the hull's
-smooth closure.
+onto the views' normals where they see it, the last pass taking back the moves that would fold
+triangles over (`undo_folds`); each pass ends by pushing the mesh's outlines onto the masks'
+(`fit_silhouettes`). Unseen regions (the poles of the standard six views) keep the hull's smooth
+closure.
 
 Frames: world (Z up); depth is -Z camera (cameras.py); lattice point (i, j, k) of the fine grid is at
 ``grid.origin + grid.voxel_size * (i, j, k)`` (coarse.py's convention).

@@ -97,14 +97,19 @@ def _planes(x, y, inv_z):
     return np.concatenate([edges, depth[None]], axis=0)
 
 
+def _ragged(counts):
+    """Enumerate runs of the given lengths (n,) int64: owner (c,) the run of each element and
+    offset (c,) its place within the run, c = counts.sum()."""
+    owner = np.repeat(np.arange(len(counts)), counts)
+    return owner, np.arange(len(owner)) - np.repeat(np.cumsum(counts) - counts, counts)
+
+
 def _box_pixels(faces, lo, hi):
     """Every pixel of the given triangles' bounding boxes: faces (f,) int64 indices into lo/hi
     -> face (c,), row (c,), col (c,) int64."""
     width = hi[0, faces] - lo[0, faces] + 1
-    area = width * (hi[1, faces] - lo[1, faces] + 1)
-    face = np.repeat(faces, area)
-    local = np.arange(len(face)) - np.repeat(np.cumsum(area) - area, area)
-    width = np.repeat(width, area)
+    owner, local = _ragged(width * (hi[1, faces] - lo[1, faces] + 1))
+    face, width = faces[owner], width[owner]
     return face, lo[1, face] + local // width, lo[0, face] + local % width
 
 
@@ -117,9 +122,9 @@ def _spans(faces, lo, hi, planes):
     (s,) int64 (> 0); the column range is widened by up to one pixel on each side so that
     round-off never loses a pixel (the exact test comes later).
     """
-    heights = hi[1, faces] - lo[1, faces] + 1
-    face = np.repeat(faces, heights)
-    row = lo[1, face] + np.arange(len(face)) - np.repeat(np.cumsum(heights) - heights, heights)
+    owner, local = _ragged(hi[1, faces] - lo[1, faces] + 1)
+    face = faces[owner]
+    row = lo[1, face] + local
     a = planes[:3, 0, face].T
     d = (planes[:3, 1, face] * (row + 0.5) + planes[:3, 2, face]).T
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -160,9 +165,9 @@ def _candidates(lo, hi, planes):
         yield _box_pixels(small[a:b], lo, hi)
     face, row, c0, count = _spans(np.flatnonzero(area > SMALL_BOX), lo, hi, planes)
     for a, b in _batches(count):
-        n = count[a:b]
-        span = np.repeat(np.arange(a, b), n)
-        yield face[span], row[span], c0[span] + np.arange(len(span)) - np.repeat(np.cumsum(n) - n, n)
+        span, local = _ragged(count[a:b])
+        span += a
+        yield face[span], row[span], c0[span] + local
 
 
 def _depth_keys(face, row, col, planes, w):
