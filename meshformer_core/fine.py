@@ -7,10 +7,14 @@ views in rounds; each round
   1. renders the current surface's depth in every view (the hull's in the first round),
   2. integrates each view's normal map into a depth map: a least-squares fit of log-depth whose
      differences between neighbouring pixels are those of the plane of their mean normal (exact
-     for planes under perspective), softly anchored to the rendered depth, with neighbour pairs at
-     grazing normals or depth jumps of the anchor down-weighted (they straddle occluding contours);
-     then rescales the map about its camera (one log-depth offset, a 1-D search) so that its
-     points fall inside the other views' silhouette cones (the hull anchor sits too near),
+     for planes under perspective), anchored to the rendered depth, with neighbour pairs at
+     grazing normals down-weighted and pairs across depth jumps of the anchor cut (they straddle
+     occluding contours); then rescales the map about its camera (one log-depth offset, a 1-D
+     search) so that its points fall inside the other views' silhouette cones (the hull anchor
+     sits too near). In the first round each view is integrated twice, held firmly to the hull
+     and all but free of it, and keeps the map that fits the other silhouettes better: the free
+     one sees through the hull's phantom volume (a web across a hole), the firm one survives
+     occluding contours that no cut caught,
   3. fuses the depth maps into the lattice as a truncated SDF (weighted by the viewing cosine);
      points no view observes keep the hull's SDF, and the result is intersected with the hull, so
      that everything outside a mask is carved,
@@ -35,7 +39,7 @@ from functools import cached_property
 import numpy as np
 import scipy.sparse as sp
 from scipy import ndimage
-from scipy.sparse.linalg import cg
+from scipy.sparse.linalg import cg, spsolve
 
 from .cameras import focal_length, project
 from .coarse import Grid, grid_for_views, silhouette_distance, silhouette_sdf, visual_hull
@@ -57,11 +61,14 @@ PRESETS = {
 }
 TRUNCATION_VOXELS = 3.0   # half-width of the truncated SDF band, in fine voxels
 HULL_PRIOR_WEIGHT = 0.05  # weight of the hull's SDF beside the views' (cosine-weighted) depths
-ANCHOR_FIRST = 2e-3       # anchor weight per pixel to the hull depth (loose: the hull is wrong)
-ANCHOR_LATER = 2e-2       # ... to the fused surface of the previous round
+# Anchor weights per pixel (relative to one neighbour equation) tried in the first round, to the
+# hull's depth: firm (the map keeps the hull's low frequencies, safe where an occluding contour
+# goes undetected) and all but free (the normals alone shape each piece, which removes the hull's
+# phantom volume); the one whose points fit the other views' silhouettes better is kept.
+ANCHOR_FIRST = (2e-3, 1e-6)
+ANCHOR_LATER = (2e-2,)    # ... in later rounds, to the fused surface of the previous round
 GRAZING = 0.25            # |cos| between ray and normal below which a pixel pair loses weight
 DEPTH_JUMP = 0.02         # log-depth step of the anchor between neighbours that marks a contour
-CUT_WEIGHT = 1e-4         # weight factor of pixel pairs across an anchor depth jump
 SCALE_SAMPLES = 4000      # pixels per view that judge its depth scale against the silhouettes
 SCALE_SLACK_PIXELS = 1.0  # distance outside a cone (pixels) that the scale search forgives
 SCALE_OFFSETS = np.linspace(-0.1, 0.1, 41)  # log-depth offsets tried (+-10%)
@@ -184,9 +191,9 @@ def _pair_equations(normals, rays, anchor_log, a, b):
                      -np.einsum("ij,ij->i", normals[b], rays[b]) / unit[b])
     weight = np.where(facing, np.clip(cos / GRAZING, 0.0, 1.0) ** 2, 0.0)
     # Where the anchor jumps much more than the normals say, the pair straddles an occluding
-    # contour: cut it (almost: a tiny weight keeps the system connected).
+    # contour: cut it.
     jump = np.abs(anchor_log[b] - anchor_log[a] - step)
-    weight = np.where(np.nan_to_num(jump, nan=0.0) > DEPTH_JUMP, CUT_WEIGHT * weight, weight)
+    weight = np.where(np.nan_to_num(jump, nan=0.0) > DEPTH_JUMP, 0.0, weight)
     return step, weight
 
 
@@ -202,12 +209,11 @@ def _fill_anchor(anchor: np.ndarray, mask: np.ndarray):
     return logs[tuple(nearest)], np.where(valid, 1.0, 0.01)
 
 
-def _solve_log_depth(diff, weight, step, mu, target, x0):
-    """argmin_x sum weight (diff x - step)^2 + sum mu (x - target)^2, by preconditioned CG."""
-    lhs = (diff.T @ sp.diags(weight) @ diff + sp.diags(mu)).tocsr()
-    rhs = diff.T @ (weight * step) + mu * target
-    x, _ = cg(lhs, rhs, x0=x0, rtol=1e-7, maxiter=1500, M=sp.diags(1.0 / lhs.diagonal()))
-    return x
+def _solve_log_depth(diff, weight, step, mu, target):
+    """argmin_x sum weight (diff x - step)^2 + sum mu (x - target)^2, by a sparse direct solve
+    (with a weak anchor CG would need thousands of iterations)."""
+    lhs = (diff.T @ sp.diags(weight) @ diff + sp.diags(mu)).tocsc()
+    return spsolve(lhs, diff.T @ (weight * step) + mu * target)
 
 
 def integrate_normals(normals_cam, mask, anchor, fov_x, anchor_weight):
@@ -233,24 +239,23 @@ def integrate_normals(normals_cam, mask, anchor, fov_x, anchor_weight):
                           (np.concatenate([np.arange(len(a))] * 2),
                            np.concatenate([index[a], index[b]]))), shape=(len(a), n))
     mu = anchor_weight * anchor_conf.reshape(-1)[pixels]
-    x = _solve_log_depth(diff, weight, step, mu, anchor_log[pixels], anchor_log[pixels])
+    x = _solve_log_depth(diff, weight, step, mu, anchor_log[pixels])
     depth = np.full(h * w, np.inf)
     depth[pixels] = np.exp(x)
     cos = np.clip(-np.einsum("ij,ij->i", normals, rays) / np.linalg.norm(rays, axis=1), 0, 1)
     return depth.reshape(h, w), np.where(mask.reshape(-1), cos, 0.0).reshape(h, w)
 
 
-def _silhouette_scale(views, k, depth, distances, rng):
+def _silhouette_scale(views, k, depth, distances, pixels):
     """Log-depth offset (scalar) of view k's depth map (h, w) that best fits the other views'
-    silhouettes. Integrated normals fix a view's surface up to a scale about its camera centre;
-    anchored to a hull that bulges towards the cameras it comes out too near. Scaling it moves its
-    points across the other views' masks, and only the right scale keeps them all inside: the
-    offset minimising the mean squared distance outside the other cones (a 1-D search) is taken."""
+    silhouettes, and the misfit there (mean squared distance outside the other cones, m^2),
+    judged at pixels (s, 2) (row, col) of its mask. Integrated normals fix a view's surface up
+    to a scale about its camera centre; anchored to a hull that bulges towards the cameras it
+    comes out too near. Scaling it moves its points across the other views' masks, and only the
+    right scale keeps them all inside: the offset minimising the misfit (a 1-D search) is taken."""
     others = [j for j in range(views.n) if j != k]
     if not others:
-        return 0.0
-    pixels = np.argwhere(views.mask[k])
-    pixels = pixels[rng.choice(len(pixels), min(len(pixels), SCALE_SAMPLES), replace=False)]
+        return 0.0, 0.0
     rays = camera_rays(views.fov_x, views.w, views.h)[pixels[:, 0], pixels[:, 1]]
     cam = rays * depth[pixels[:, 0], pixels[:, 1], None]
     rot, eye = views.c2w[k][:3, :3], views.c2w[k][:3, 3]
@@ -265,7 +270,7 @@ def _silhouette_scale(views, k, depth, distances, rng):
     # penalty is flat beyond the right offset: take the smallest offset that reaches the minimum
     # (within the silhouettes' pixel noise), i.e. the least push back that the masks demand.
     near_best = penalties <= 1.5 * penalties.min() + 1e-12
-    return float(SCALE_OFFSETS[near_best].min())
+    return float(SCALE_OFFSETS[near_best].min()), float(penalties.min())
 
 
 def _subset(views, index):
@@ -275,10 +280,12 @@ def _subset(views, index):
                        [views.names[j] for j in index])
 
 
-def view_depths(views, vertices, faces, anchor_weight, distances):
+def view_depths(views, vertices, faces, anchor_weights, distances):
     """Depth maps (n, h, w) and confidences (n, h, w) of all views with normal maps, anchored to
-    the mesh (vertices, faces) and rescaled to the other views' silhouettes; views without normals
-    get the mesh's own depth at confidence 0.2. distances (n, h, w) from silhouette_distance."""
+    the mesh (vertices, faces) and rescaled to the other views' silhouettes; per view, of the
+    maps integrated with each of `anchor_weights` (tuple of floats), the one that fits the other
+    silhouettes best. Views without normals get the mesh's own depth at confidence 0.2.
+    distances (n, h, w) from silhouette_distance."""
     depths = np.full((views.n, views.h, views.w), np.inf)
     conf = np.zeros((views.n, views.h, views.w))
     rng = np.random.default_rng(0)
@@ -287,9 +294,14 @@ def view_depths(views, vertices, faces, anchor_weight, distances):
         anchor = anchor.astype(np.float64)
         if views.has_normal[k]:
             normals_cam = views.normal[k] @ views.c2w[k][:3, :3]
-            depths[k], conf[k] = integrate_normals(normals_cam, views.mask[k], anchor,
-                                                   views.fov_x, anchor_weight)
-            depths[k] *= np.exp(_silhouette_scale(views, k, depths[k], distances, rng))
+            pixels = np.argwhere(views.mask[k])
+            pixels = pixels[rng.choice(len(pixels), min(len(pixels), SCALE_SAMPLES), replace=False)]
+            best = np.inf
+            for weight in anchor_weights:
+                depth, cos = integrate_normals(normals_cam, views.mask[k], anchor, views.fov_x, weight)
+                offset, misfit = _silhouette_scale(views, k, depth, distances, pixels)
+                if misfit < best:
+                    best, depths[k], conf[k] = misfit, depth * np.exp(offset), cos
         else:
             hit = np.isfinite(anchor) & views.mask[k]
             depths[k][hit], conf[k][hit] = anchor[hit], 0.2

@@ -4,6 +4,7 @@ import pytest
 from meshformer_core import fine, layout
 from meshformer_core.coarse import (Grid, grid_for_views, silhouette_distance, silhouette_sdf,
                                      visual_hull)
+from meshformer_core.demo import striped_torus
 from meshformer_core.enhance import subdivide as midpoint_subdivide
 from meshformer_core.errors import InputError
 from meshformer_core.mesh import Mesh, face_normals
@@ -53,6 +54,50 @@ def test_normal_integration_recovers_shape_and_corrects_a_biased_anchor():
     error = np.log(depth[mask]) - np.log(truth[mask])
     assert np.abs(error - np.median(error)).mean() < 0.2 * np.abs(np.log(bumpy[mask] / truth[mask])).mean()
     assert np.all(np.isinf(depth[~mask])) and conf[mask].max() <= 1 and conf[~mask].max() == 0
+
+
+def test_free_normal_integration_takes_only_the_offset_from_a_bulging_anchor():
+    # The hull bulges towards the camera over a broad region (its phantom volume): a firm
+    # anchor keeps the bulge, the all-but-free one of the first round takes only its offset.
+    v, f = ellipsoid(5)
+    views = render_view_set(Mesh(v, f), layout.standard_cameras()[:1], np.radians(30), 96, 96)
+    truth = rasterize(v, f, views.c2w[0], views.fov_x, 96, 96).depth.astype(float)
+    mask = views.mask[0]
+    normals_cam = views.normal[0] @ views.c2w[0][:3, :3]
+    rows, cols = np.mgrid[:96, :96]
+    bulging = truth * (1.0 - 0.06 * np.exp(-((rows - 40) ** 2 + (cols - 50) ** 2) / (2 * 25.0 ** 2)))
+
+    def shape_error(weight):
+        depth, _ = fine.integrate_normals(normals_cam, mask, bulging, views.fov_x, weight)
+        error = np.log(depth[mask] / truth[mask])
+        return np.abs(error - np.median(error)).mean()
+
+    anchor_error = np.log(bulging[mask] / truth[mask])
+    bulge = np.abs(anchor_error - np.median(anchor_error)).mean()
+    firm, free = fine.ANCHOR_FIRST
+    assert shape_error(free) < 0.1 * bulge < shape_error(firm)
+
+
+def test_first_round_depths_see_through_the_hull_of_a_torus():
+    # Six views leave a web of phantom volume in the torus's hole in the visual hull. The view
+    # that looks up through the hole keeps it when its map is held to the hull; of the two
+    # first-round integrations, the silhouettes pick the free one, which sees the real surface.
+    torus = striped_torus(rings=64, sides=32)
+    views = render_view_set(torus, layout.standard_cameras(), np.radians(30), 128, 128)
+    distances = np.stack([silhouette_distance(m) for m in views.mask])
+    grid = grid_for_views(views, 32, distances)
+    sparse = fine.subdivide(visual_hull(views, grid, distances), grid, factor=2, band=4)
+    points = sparse.lattice()
+    hull_v, hull_f = fine._extract(points, silhouette_sdf(views, sparse.world(points), distances), sparse)
+    up = 1  # azimuth 90, elevation -10: through the hole
+    truth = rasterize(torus.vertices, torus.faces, views.c2w[up], views.fov_x, 128, 128).depth
+    seen = views.mask[up] & np.isfinite(truth)
+
+    def error(weights):
+        depths, _ = fine.view_depths(views, hull_v, hull_f, weights, distances)
+        return np.abs(depths[up][seen] - truth[seen]).mean()
+
+    assert error(fine.ANCHOR_FIRST) < 0.01 < 0.03 < error(fine.ANCHOR_FIRST[:1])  # 0.003, 0.044
 
 
 def test_taubin_smoothing_removes_noise_without_shrinking_and_floaters_are_dropped():
