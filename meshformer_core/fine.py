@@ -12,9 +12,9 @@ views in rounds; each round
      occluding contours); then rescales the map about its camera (one log-depth offset, a 1-D
      search) so that its points fall inside the other views' silhouette cones (the hull anchor
      sits too near). In the first round each view is integrated twice, held firmly to the hull
-     and all but free of it, and keeps the map that fits the other silhouettes better: the free
-     one sees through the hull's phantom volume (a web across a hole), the firm one survives
-     occluding contours that no cut caught,
+     and all but free of it, and takes the free map only where it fits the other silhouettes
+     clearly better: the free one sees through the hull's phantom volume (a web across a
+     hole), the firm one survives occluding contours that no cut caught,
   3. fuses the depth maps into the lattice as a truncated SDF (weighted by the viewing cosine);
      points no view observes keep the hull's SDF, and the result is intersected with the hull, so
      that everything outside a mask is carved,
@@ -64,9 +64,11 @@ HULL_PRIOR_WEIGHT = 0.05  # weight of the hull's SDF beside the views' (cosine-w
 # Anchor weights per pixel (relative to one neighbour equation) tried in the first round, to the
 # hull's depth: firm (the map keeps the hull's low frequencies, safe where an occluding contour
 # goes undetected) and all but free (the normals alone shape each piece, which removes the hull's
-# phantom volume); the one whose points fit the other views' silhouettes better is kept.
+# phantom volume). The free map is kept where its points fit the other views' silhouettes with
+# under LOOSER_MARGIN of the firm map's misfit (view_depths).
 ANCHOR_FIRST = (2e-3, 1e-6)
 ANCHOR_LATER = (2e-2,)    # ... in later rounds, to the fused surface of the previous round
+LOOSER_MARGIN = 0.5       # share of the misfit a looser anchor's map must stay under to be taken
 GRAZING = 0.25            # |cos| between ray and normal below which a pixel pair loses weight
 DEPTH_JUMP = 0.02         # log-depth step of the anchor between neighbours that marks a contour
 SCALE_SAMPLES = 4000      # pixels per view that judge its depth scale against the silhouettes
@@ -282,9 +284,10 @@ def _subset(views, index):
 
 def view_depths(views, vertices, faces, anchor_weights, distances):
     """Depth maps (n, h, w) and confidences (n, h, w) of all views with normal maps, anchored to
-    the mesh (vertices, faces) and rescaled to the other views' silhouettes; per view, of the
-    maps integrated with each of `anchor_weights` (tuple of floats), the one that fits the other
-    silhouettes best. Views without normals get the mesh's own depth at confidence 0.2.
+    the mesh (vertices, faces) and rescaled to the other views' silhouettes. Per view, the map
+    is integrated with each of `anchor_weights` (tuple of floats, firmest first), and a looser
+    anchor's map replaces the one before only if it fits the other silhouettes with under
+    LOOSER_MARGIN of its misfit. Views without normals get the mesh's own depth at confidence 0.2.
     distances (n, h, w) from silhouette_distance."""
     depths = np.full((views.n, views.h, views.w), np.inf)
     conf = np.zeros((views.n, views.h, views.w))
@@ -300,7 +303,7 @@ def view_depths(views, vertices, faces, anchor_weights, distances):
             for weight in anchor_weights:
                 depth, cos = integrate_normals(normals_cam, views.mask[k], anchor, views.fov_x, weight)
                 offset, misfit = _silhouette_scale(views, k, depth, distances, pixels)
-                if misfit < best:
+                if misfit < LOOSER_MARGIN * best:
                     best, depths[k], conf[k] = misfit, depth * np.exp(offset), cos
         else:
             hit = np.isfinite(anchor) & views.mask[k]
