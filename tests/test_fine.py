@@ -29,6 +29,15 @@ def ellipsoid_error(points, axes=(0.45, 0.3, 0.25)):
     return np.abs(value) / np.linalg.norm(grad, axis=1)
 
 
+def ellipsoid_view(size=96):
+    """One standard view of the ellipsoid: true depth (h, w), mask (h, w), camera-space normals
+    (h, w, 3) and the field of view."""
+    v, f = ellipsoid(5)
+    views = render_view_set(Mesh(v, f), layout.standard_cameras()[:1], np.radians(30), size, size)
+    truth = rasterize(v, f, views.c2w[0], views.fov_x, size, size).depth.astype(float)
+    return truth, views.mask[0], views.normal[0] @ views.c2w[0][:3, :3], views.fov_x
+
+
 def test_subdivide_keeps_a_band_around_the_hull_surface():
     occupancy = np.zeros((10, 10, 10), dtype=bool)
     occupancy[2:8, 2:8, 2:8] = True  # a 6^3 block: its inner 2^3 core is deeper than band 2
@@ -44,13 +53,9 @@ def test_subdivide_keeps_a_band_around_the_hull_surface():
 
 
 def test_normal_integration_recovers_shape_and_corrects_a_biased_anchor():
-    v, f = ellipsoid(5)
-    views = render_view_set(Mesh(v, f), layout.standard_cameras()[:1], np.radians(30), 96, 96)
-    truth = rasterize(v, f, views.c2w[0], views.fov_x, 96, 96).depth.astype(float)
-    mask = views.mask[0]
-    normals_cam = views.normal[0] @ views.c2w[0][:3, :3]
+    truth, mask, normals_cam, fov_x = ellipsoid_view()
     bumpy = truth * (1.0 + 0.03 * np.sin(np.arange(96) / 3.0))[None, :]  # a wavy anchor
-    depth, conf = fine.integrate_normals(normals_cam, mask, bumpy, views.fov_x, 1e-3)
+    depth, conf = fine.integrate_normals(normals_cam, mask, bumpy, fov_x, 1e-3)
     error = np.log(depth[mask]) - np.log(truth[mask])
     assert np.abs(error - np.median(error)).mean() < 0.2 * np.abs(np.log(bumpy[mask] / truth[mask])).mean()
     assert np.all(np.isinf(depth[~mask])) and conf[mask].max() <= 1 and conf[~mask].max() == 0
@@ -59,16 +64,12 @@ def test_normal_integration_recovers_shape_and_corrects_a_biased_anchor():
 def test_free_normal_integration_takes_only_the_offset_from_a_bulging_anchor():
     # The hull bulges towards the camera over a broad region (its phantom volume): a firm
     # anchor keeps the bulge, the all-but-free one of the first round takes only its offset.
-    v, f = ellipsoid(5)
-    views = render_view_set(Mesh(v, f), layout.standard_cameras()[:1], np.radians(30), 96, 96)
-    truth = rasterize(v, f, views.c2w[0], views.fov_x, 96, 96).depth.astype(float)
-    mask = views.mask[0]
-    normals_cam = views.normal[0] @ views.c2w[0][:3, :3]
+    truth, mask, normals_cam, fov_x = ellipsoid_view()
     rows, cols = np.mgrid[:96, :96]
     bulging = truth * (1.0 - 0.06 * np.exp(-((rows - 40) ** 2 + (cols - 50) ** 2) / (2 * 25.0 ** 2)))
 
     def shape_error(weight):
-        depth, _ = fine.integrate_normals(normals_cam, mask, bulging, views.fov_x, weight)
+        depth, _ = fine.integrate_normals(normals_cam, mask, bulging, fov_x, weight)
         error = np.log(depth[mask] / truth[mask])
         return np.abs(error - np.median(error)).mean()
 
