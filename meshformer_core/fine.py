@@ -299,11 +299,11 @@ def view_depths(views, vertices, faces, anchor_weights, distances):
             normals_cam = views.normal[k] @ views.c2w[k][:3, :3]
             pixels = np.argwhere(views.mask[k])
             pixels = pixels[rng.choice(len(pixels), min(len(pixels), SCALE_SAMPLES), replace=False)]
-            best = np.inf
-            for weight in anchor_weights:
+            for i, weight in enumerate(anchor_weights):
                 depth, cos = integrate_normals(normals_cam, views.mask[k], anchor, views.fov_x, weight)
                 offset, misfit = _silhouette_scale(views, k, depth, distances, pixels)
-                if misfit < LOOSER_MARGIN * best:
+                # The firmest map is always taken (even if its misfit is infinite).
+                if i == 0 or misfit < LOOSER_MARGIN * best:
                     best, depths[k], conf[k] = misfit, depth * np.exp(offset), cos
         else:
             hit = np.isfinite(anchor) & views.mask[k]
