@@ -3,7 +3,7 @@ separate interpreter; see workflow.py for how a run goes and api.py for scriptin
 
 import bpy
 
-from . import operators, panel, preferences, settings
+from . import operators, panel, preferences, previews, settings
 
 CLASSES = preferences.CLASSES + settings.CLASSES + operators.CLASSES + panel.CLASSES
 
@@ -12,9 +12,12 @@ def register():
     for cls in CLASSES:
         bpy.utils.register_class(cls)
     settings.register_properties()
+    operators.register()
 
 
 def unregister():
+    operators.unregister()
+    previews.unregister()
     settings.unregister_properties()
     for cls in reversed(CLASSES):
         bpy.utils.unregister_class(cls)

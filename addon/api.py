@@ -19,14 +19,19 @@ __all__ = ("generate", "enhance", "reconstruct", "render_views", "JobError", "Ge
 
 
 def generate(objects=None, views=None, zero123pp=None, report=workflow.console_progress,
-             **options):
+             one_per_object=False, **options):
     """Reconstruct `objects` (or the view-set folder `views`, or the Zero123++ grid images
-    `zero123pp=(rgb_path, normal_path)`) and import the result into collection `MeshFormer`.
-    Returns the new object; its timings are in `object["meshformer_timings"]`."""
-    steps = workflow.generate_steps(objects, GenerateOptions(**options), views, zero123pp)
+    `zero123pp=(rgb_path, normal_path)`) and import the result into the `MeshFormer` collection
+    of the current scene. Returns the new object (with `one_per_object`: the list of them, one
+    per object with a surface); timings are in `object["meshformer_timings"]`."""
+    if one_per_object:
+        steps = workflow.generate_each_steps(objects, GenerateOptions(**options))
+    else:
+        steps = workflow.generate_steps(objects, GenerateOptions(**options), views, zero123pp)
     result = workflow.run_blocking(steps, report)
-    result.object["meshformer_timings"] = result.timings
-    return result.object
+    for obj in result.objects:
+        obj["meshformer_timings"] = result.timings
+    return result.objects if one_per_object else result.object
 
 
 def reconstruct(objects, out_dir, views=None, zero123pp=None, report=workflow.console_progress,
@@ -39,14 +44,15 @@ def reconstruct(objects, out_dir, views=None, zero123pp=None, report=workflow.co
 
 
 def enhance(obj, report=workflow.console_progress, **options):
-    """Enhance mesh object `obj` against the normals of its own six views; returns the object
-    carrying the result (`obj` itself with in_place=True, else the new copy)."""
+    """Enhance mesh object `obj` (Object Mode) against the normals of its own views; returns the
+    object carrying the result (`obj` itself with in_place=True and modifiers="BASE", else the
+    new `<name>_enhanced`)."""
     steps = workflow.enhance_steps(obj, EnhanceOptions(**options))
     return workflow.run_blocking(steps, report).object
 
 
 def render_views(objects, folder, **options):
-    """Write the six-view set of `objects` into `folder` (resolution, samples, lighting, device);
-    returns the transforms dict."""
+    """Write the view set of `objects` into `folder` (resolution, samples, lighting, device,
+    view_count); returns the transforms dict."""
     options.setdefault("device", preferences.render_device())
     return render.render_views(objects, folder, **options)

@@ -1,21 +1,30 @@
-"""Generate, Enhance Selected, Create Environment and Cancel: a thin layer over step
-generators (`workflow`'s and `environment.create_steps`).
+"""Generate, Enhance Selected, Cancel and Show Report: a thin layer over `workflow`'s step
+generators.
 
 In the UI the operators are modal: a timer advances the generator one step per tick (one
-rendered image, or whatever events the core has written), the progress bar follows, and Esc or
-Cancel closes the generator, which kills the core and removes the job folder. In background
-(`blender -b`, the `bpy` module), where timers never fire, `invoke` falls back to `execute`,
-which runs the same generator blocking and prints progress. Both push one undo step on success.
+rendered image, or whatever events the core has written), the progress follows in the panel and
+in the status bar, and Cancel (or Esc with the mouse over the MeshFormer sidebar or the status
+bar; elsewhere Esc does what it always does) closes the generator, which kills the core and
+removes the job folder. Blender calls `cancel()` when it ends a modal operator itself (the window
+closes, a file is opened), and `load_pre` / `load_post` handlers stop any job still running, so
+the add-on can never stay "running". Ctrl+Z is held back while a job runs (an undo would reload the data
+the job works on). In background (`blender -b`, the `bpy` module), where timers never fire,
+`invoke` falls back to `execute`, which runs the same generator blocking and prints progress.
+Both push one undo step on success.
 """
 
-import sys
+import json
 
 import bpy
+from bpy.app.handlers import persistent
 
-from . import environment, preferences, workflow
+from . import preferences, previews, workflow
 from .runner import JobError, Progress
 
 TIMER_SECONDS = 0.1
+REPORT_TEXT = "MeshFormer Report"
+# The one job running in this Blender (the modal operator's generator and timer).
+_active = {"steps": None, "timer": None, "window_manager": None}
 
 
 def report_text(error):
@@ -25,8 +34,63 @@ def report_text(error):
 def _redraw(context):
     for window in context.window_manager.windows:
         for area in window.screen.areas:
-            if area.type == 'VIEW_3D':
+            if area.type in ('VIEW_3D', 'STATUSBAR'):
                 area.tag_redraw()
+
+
+def point_in_rectangles(x, y, rectangles):
+    """Whether window point (x, y) lies in one of `rectangles` (x, y, width, height)."""
+    return any(rx <= x < rx + width and ry <= y < ry + height
+               for rx, ry, width, height in rectangles)
+
+
+def escape_rectangles(window):
+    """The places where Esc cancels a job: the 3D Viewports' sidebars (the MeshFormer panel)
+    and the status bar (its progress)."""
+    rectangles = []
+    for area in window.screen.areas:
+        if area.type == 'STATUSBAR':
+            rectangles.append((area.x, area.y, area.width, area.height))
+        elif area.type == 'VIEW_3D':
+            rectangles.extend((region.x, region.y, region.width, region.height)
+                              for region in area.regions if region.type == 'UI'
+                              and region.width > 1)
+    return rectangles
+
+
+def stop_active_job():
+    """Close the running job's generator (killing the core, removing its folder), remove its
+    timer and clear the running state. Safe to call when nothing runs."""
+    steps, timer, window_manager = (_active["steps"], _active["timer"],
+                                    _active["window_manager"])
+    _active.update(steps=None, timer=None, window_manager=None)
+    if steps is not None:
+        steps.close()
+    if timer is not None and window_manager is not None:
+        try:
+            window_manager.event_timer_remove(timer)
+        except (ReferenceError, ValueError):
+            pass
+    for wm in bpy.data.window_managers:
+        wm.meshformer_status.running = wm.meshformer_status.cancel_requested = False
+
+
+@persistent
+def _on_file_load(*_args):
+    """load_pre: stop the job while its data is still the file it works on; load_post: clear
+    the running state the loaded file's window manager may carry."""
+    stop_active_job()
+
+
+def _show_finished(context, result):
+    status = context.window_manager.meshformer_status
+    names = ", ".join(obj.name for obj in result.objects) or result.object.name
+    status.last_result = f"{names}: {result.timing_text()}"
+    report = dict(result.report) or {"core outputs": result.outputs}
+    report["add-on timings (s)"] = {stage: round(seconds, 2)
+                                    for stage, seconds in result.timings.items()}
+    status.last_report = json.dumps(report, indent=2, default=str)
+    return status.last_result
 
 
 class _RunsSteps:
@@ -57,47 +121,56 @@ class _RunsSteps:
             return self.execute(context)
         status = context.window_manager.meshformer_status
         try:
-            self._steps = self.make_steps(context, poll_timeout=0.0)
+            steps = self.make_steps(context, poll_timeout=0.0)
         except JobError as error:
             self.report({'ERROR'}, report_text(error))
             return {'CANCELLED'}
+        stop_active_job()
+        previews.clear()
+        timer = context.window_manager.event_timer_add(TIMER_SECONDS, window=context.window)
+        _active.update(steps=steps, timer=timer, window_manager=context.window_manager)
         status.running, status.cancel_requested = True, False
         status.show(Progress("start", 0.0, ""))
-        self._timer = context.window_manager.event_timer_add(TIMER_SECONDS, window=context.window)
         context.window_manager.modal_handler_add(self)
         return {'RUNNING_MODAL'}
 
     def modal(self, context, event):
         status = context.window_manager.meshformer_status
-        if event.type == 'ESC' or status.cancel_requested:
-            self._steps.close()
-            self._stop(context)
+        if _active["steps"] is None:  # stopped from outside (a file was loaded)
+            return {'CANCELLED'}
+        escape = event.type == 'ESC' and event.value == 'PRESS' and point_in_rectangles(
+            event.mouse_x, event.mouse_y, escape_rectangles(context.window))
+        if escape or status.cancel_requested:
+            stop_active_job()
+            _redraw(context)
             self.report({'WARNING'}, "MeshFormer: cancelled")
             return {'CANCELLED'}
+        if event.type == 'Z' and (event.ctrl or event.oskey) and event.value == 'PRESS':
+            self.report({'WARNING'}, "MeshFormer: Undo waits until the job ends (or Cancel it)")
+            return {'RUNNING_MODAL'}
         if event.type != 'TIMER':
             return {'PASS_THROUGH'}
         try:
-            status.show(next(self._steps))
+            status.show(next(_active["steps"]))
         except StopIteration as stop:
-            self._stop(context)
+            _active["steps"] = None
+            stop_active_job()
             return self._succeeded(context, stop.value)
         except JobError as error:
-            self._stop(context)
+            _active["steps"] = None
+            stop_active_job()
             self.report({'ERROR'}, report_text(error))
             return {'CANCELLED'}
         except Exception as error:  # a bug: the job is dropped, Blender goes on
-            self._steps.close()
-            self._stop(context)
+            stop_active_job()
             self.report({'ERROR'}, f"MeshFormer failed: {type(error).__name__}: {error}")
             raise
         _redraw(context)
         return {'RUNNING_MODAL'}
 
-    def _stop(self, context):
-        context.window_manager.event_timer_remove(self._timer)
-        status = context.window_manager.meshformer_status
-        status.running = status.cancel_requested = False
-        _redraw(context)
+    def cancel(self, context):
+        """Blender ends the operator (window closed, file loaded): stop the job."""
+        stop_active_job()
 
     def _succeeded(self, context, result):
         message = self.finish(context, result)
@@ -105,19 +178,20 @@ class _RunsSteps:
         self.report({'INFO'}, f"MeshFormer: {message}")
         return {'FINISHED'}
 
-
-def _show_result(context, result):
-    status = context.window_manager.meshformer_status
-    status.last_result = f"{result.object.name}: {result.timing_text()}"
-    return status.last_result
+    def finish(self, context, result):
+        return _show_finished(context, result)
 
 
 class MESHFORMER_OT_generate(_RunsSteps, bpy.types.Operator):
-    """Reconstruct a textured mesh from six views of the selection (or from the chosen view set or
+    """Reconstruct a textured mesh from views of the selection (or from the chosen view set or
     Zero123++ images) and import it into collection MeshFormer"""
 
     bl_idname = "meshformer.generate"
-    bl_label = "Generate"
+    bl_label = "MeshFormer Generate"
+
+    @classmethod
+    def poll(cls, context):
+        return super().poll(context) and preferences.generate_poll(cls, context)
 
     def make_steps(self, context, poll_timeout):
         settings = context.scene.meshformer
@@ -131,53 +205,23 @@ class MESHFORMER_OT_generate(_RunsSteps, bpy.types.Operator):
             raise JobError("Zero123++ input needs both grid images",
                            "pick the RGB grid and the normal grid in the panel")
         objects = list(context.selected_objects) if source == 'SELECTED' else None
+        if source == 'SELECTED' and settings.one_per_object:
+            return workflow.generate_each_steps(objects, settings.generate_options(),
+                                                poll_timeout)
         return workflow.generate_steps(objects, settings.generate_options(), views, zero123pp,
                                        poll_timeout)
 
-    def finish(self, context, result):
-        return _show_result(context, result)
-
 
 class MESHFORMER_OT_enhance_selected(_RunsSteps, bpy.types.Operator):
-    """Sharpen the active mesh's geometry with the normals of its six views (its normal maps
-    and modifiers included), in place or as a copy"""
+    """Sharpen the active mesh's geometry with the normals of its own views (its normal maps
+    included), in place or as a copy (Object Mode)"""
 
     bl_idname = "meshformer.enhance_selected"
-    bl_label = "Enhance Selected"
+    bl_label = "MeshFormer Enhance Selected"
 
     def make_steps(self, context, poll_timeout):
         return workflow.enhance_steps(context.active_object,
                                       context.scene.meshformer.enhance_options(), poll_timeout)
-
-    def finish(self, context, result):
-        return _show_result(context, result)
-
-
-class MESHFORMER_OT_create_environment(_RunsSteps, bpy.types.Operator):
-    """Create a Python environment for the core in this extension's user folder and install the
-    core's packages into it with pip (needs online access; takes minutes)"""
-
-    bl_idname = "meshformer.create_environment"
-    bl_label = "Create Environment"
-    bl_options = {'REGISTER'}
-
-    @classmethod
-    def poll(cls, context):
-        if not bpy.app.online_access:
-            cls.poll_message_set("Online access is disabled (Preferences > System > Network)")
-            return False
-        return super().poll(context)
-
-    def make_steps(self, context, poll_timeout):
-        return environment.create_steps(sys.executable, preferences.environment_folder(),
-                                        poll_timeout)
-
-    def finish(self, context, python):
-        prefs = preferences.get_preferences(context)
-        if prefs:
-            prefs.core_python = ""
-            prefs.environment_report = f"Environment created: {python}"
-        return f"environment created: {python}"
 
 
 class MESHFORMER_OT_cancel(bpy.types.Operator):
@@ -195,5 +239,65 @@ class MESHFORMER_OT_cancel(bpy.types.Operator):
         return {'FINISHED'}
 
 
-CLASSES = (MESHFORMER_OT_generate, MESHFORMER_OT_enhance_selected,
-           MESHFORMER_OT_create_environment, MESHFORMER_OT_cancel)
+class MESHFORMER_OT_show_report(bpy.types.Operator):
+    """Show the last run's report (timings, warnings, counts) in the Text Editor's text
+    "MeshFormer Report"""
+
+    bl_idname = "meshformer.show_report"
+    bl_label = "Show Last Report"
+
+    @classmethod
+    def poll(cls, context):
+        return bool(context.window_manager.meshformer_status.last_report)
+
+    def execute(self, context):
+        text = bpy.data.texts.get(REPORT_TEXT) or bpy.data.texts.new(REPORT_TEXT)
+        text.from_string(context.window_manager.meshformer_status.last_report)
+        self.report({'INFO'}, f"MeshFormer: the last report is in text '{REPORT_TEXT}'")
+        return {'FINISHED'}
+
+    def invoke(self, context, event):
+        self.execute(context)
+        return context.window_manager.invoke_popup(self, width=480)
+
+    def draw(self, context):
+        for line in context.window_manager.meshformer_status.last_report.splitlines()[:60]:
+            self.layout.label(text=line)
+
+
+def draw_status_bar(self, context):
+    """The running job's stage and per cent in the status bar, with a Cancel button."""
+    status = context.window_manager.meshformer_status
+    if not status.running:
+        return
+    row = self.layout.row(align=True)
+    row.progress(factor=status.progress, type='BAR',
+                 text=f"MeshFormer {status.stage} {status.progress * 100:.0f}%")
+    row.operator(MESHFORMER_OT_cancel.bl_idname, text="", icon='CANCEL')
+
+
+def draw_object_menu(self, context):
+    """Object menu entries (so F3 search finds them too)."""
+    self.layout.separator()
+    self.layout.operator(MESHFORMER_OT_generate.bl_idname, icon='MESH_MONKEY')
+    self.layout.operator(MESHFORMER_OT_enhance_selected.bl_idname, icon='MOD_SMOOTH')
+
+
+CLASSES = (MESHFORMER_OT_generate, MESHFORMER_OT_enhance_selected, MESHFORMER_OT_cancel,
+           MESHFORMER_OT_show_report)
+
+
+def register():
+    bpy.app.handlers.load_pre.append(_on_file_load)
+    bpy.app.handlers.load_post.append(_on_file_load)
+    bpy.types.STATUSBAR_HT_header.append(draw_status_bar)
+    bpy.types.VIEW3D_MT_object.append(draw_object_menu)
+
+
+def unregister():
+    stop_active_job()
+    bpy.types.VIEW3D_MT_object.remove(draw_object_menu)
+    bpy.types.STATUSBAR_HT_header.remove(draw_status_bar)
+    for handlers in (bpy.app.handlers.load_pre, bpy.app.handlers.load_post):
+        if _on_file_load in handlers:
+            handlers.remove(_on_file_load)

@@ -14,18 +14,30 @@ import signal
 import subprocess
 import threading
 
-from ..meshformer_core import protocol
-
+from ..meshformer_core.shared import protocol
 
 # The extension root: the folder holding `addon/` and `meshformer_core/`.
 EXTENSION_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
-def core_environment():
+class CorePython(str):
+    """The path of the core's interpreter, carrying `paths`: the folders its process gets on
+    PYTHONPATH after the shipped core. For Blender's own Python these are the extension's
+    installed wheels (and the network engine, once installed); an interpreter the user chose
+    brings its own packages and gets none. A plain `str` path means no extra folders."""
+
+    def __new__(cls, python, paths=()):
+        self = super().__new__(cls, python)
+        self.paths = tuple(paths)
+        return self
+
+
+def core_environment(paths=()):
     """The environment of a core process: the shipped `meshformer_core` first on the path, so the
-    core that runs is the one this add-on was built with."""
+    core that runs is the one this add-on was built with, then the folders `paths`."""
     env = dict(os.environ)
-    env["PYTHONPATH"] = os.pathsep.join(p for p in (EXTENSION_ROOT, env.get("PYTHONPATH")) if p)
+    env["PYTHONPATH"] = os.pathsep.join(
+        p for p in (EXTENSION_ROOT, *paths, env.get("PYTHONPATH")) if p)
     env["PYTHONUNBUFFERED"] = "1"
     return env
 
@@ -46,29 +58,37 @@ class JobError(Exception):
         return f"{self.message} ({self.hint})" if self.hint else self.message
 
 
-PREFERENCES_HINT = ("set 'Core Python' in Edit > Preferences > Add-ons > MeshFormer to a Python "
-                    "3.11 with the core's packages, or click 'Create Environment' there")
+PREFERENCES_HINT = ("leave 'Core Python' empty in Edit > Preferences > Add-ons > MeshFormer to use "
+                    "Blender's own Python with the extension's packages, or set it to a Python "
+                    "3.11-3.13 that has the core's packages")
 
 
 def resolve_interpreter(python):
-    """The absolute path of the interpreter `python` (a path or a name on PATH)."""
+    """The interpreter `python` (a path or a name on PATH) as a `CorePython` with an absolute
+    path, keeping its `paths`."""
     if not python:
         raise JobError("No Python interpreter is set for the MeshFormer core", PREFERENCES_HINT)
+    found = None
     if os.path.dirname(python):
         if os.path.isfile(python) and os.access(python, os.X_OK):
-            return os.path.abspath(python)
+            found = os.path.abspath(python)
     else:
         found = shutil.which(python)
-        if found:
-            return found
-    raise JobError(f"The core's Python interpreter was not found: {python}", PREFERENCES_HINT)
+    if not found:
+        raise JobError(f"The core's Python interpreter was not found: {python}", PREFERENCES_HINT)
+    return CorePython(found, getattr(python, "paths", ()))
 
 
 class CoreProcess:
-    """One run of `python -m meshformer_core ARGS` with `--progress jsonl`."""
+    """One run of `python -m meshformer_core ARGS` with `--progress jsonl`; the core is told to
+    exit when this process (Blender) dies (`--parent-pid`), and its stderr is copied to
+    `log_path` when one is given."""
 
-    def __init__(self, python, args):
-        self.command = [resolve_interpreter(python), "-m", "meshformer_core", *args]
+    def __init__(self, python, args, log_path=None):
+        python = resolve_interpreter(python)
+        self.command = [python, "-m", "meshformer_core", "--parent-pid", str(os.getpid()), *args]
+        self._paths = python.paths
+        self.log_path = log_path
         self.stage = ""
         self.fraction = 0.0
         self.message = ""
@@ -84,7 +104,7 @@ class CoreProcess:
             self._process = subprocess.Popen(
                 self.command, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
                 stderr=subprocess.PIPE, text=True, encoding="utf-8", errors="replace", bufsize=1,
-                env=core_environment(), start_new_session=posix,
+                env=core_environment(self._paths), start_new_session=posix,
                 creationflags=0 if posix else subprocess.CREATE_NEW_PROCESS_GROUP)
         except OSError as error:
             raise JobError(f"Could not start the core with {self.command[0]}: {error}",
@@ -109,9 +129,21 @@ class CoreProcess:
         stream.close()
 
     def _read_log(self, stream):
+        log = None
+        if self.log_path:
+            try:
+                log = open(self.log_path, "w", encoding="utf-8")
+                log.write(" ".join(self.command) + "\n")
+            except OSError:
+                self.log_path = None
         for line in stream:
             self._stderr_tail.append(line.rstrip("\n"))
+            if log:
+                log.write(line)
+                log.flush()
         stream.close()
+        if log:
+            log.close()
 
     def poll(self, timeout=0.0):
         """The events that arrived since the last call (waiting up to `timeout` seconds for the
@@ -147,10 +179,14 @@ class CoreProcess:
         if self._outcome and self._outcome["event"] == "done" and code == protocol.EXIT_OK:
             return self._outcome.get("outputs", {})
         if self._outcome and self._outcome["event"] == "error":
-            raise JobError(self._outcome.get("message", "the core failed"),
-                           self._outcome.get("hint", ""))
+            hint = self._outcome.get("hint", "")
+            if code == protocol.EXIT_INTERNAL and self.log_path:
+                hint = f"{hint} (the core's log: {self.log_path})".strip()
+            raise JobError(self._outcome.get("message", "the core failed"), hint)
         last_lines = [line for line in self._stderr_tail if line.strip()][-3:]
         detail = " | ".join(last_lines) or f"exit code {code}"
+        if self.log_path:
+            detail += f" (its log: {self.log_path})"
         raise JobError(f"The core failed without a report: {detail}",
                        f"'Check Environment' in the add-on preferences tests {self.command[0]}; "
                        + PREFERENCES_HINT)

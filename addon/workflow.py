@@ -4,12 +4,22 @@ blocking (the API, `blender -b`, the `bpy` module: `run_blocking`) and in a moda
 advances it from a timer. Closing a generator early (Cancel, Esc, Ctrl-C) kills the core's
 process and removes the job folder; so does any failure.
 
-Each `*_steps` function checks its inputs and the interpreter first and raises `JobError` before
-anything starts, then returns the generator. Its `poll_timeout` is how long one step may wait for
-the core's next event: 0 in a modal operator, so that a timer tick never blocks the UI."""
+Each `*_steps` function checks its inputs, the job folder and the interpreter first and raises
+`JobError` before anything starts, then returns the generator. Its `poll_timeout` is how long one
+step may wait for the core's next event: 0 in a modal operator, so that a timer tick never blocks
+the UI. Between two steps the UI runs (and may undo), so the generators hold objects, scenes and
+meshes by name and look them up again after each step.
 
+Job folders: `<job root>/job-<time>-<random>/`, with an `owner.pid` file naming the Blender
+process that runs it. A folder whose owner no longer runs (Blender crashed or was killed) is
+removed when the next job starts. The core's log goes to `<job root>/logs/`, the last
+`LOGS_KEPT` of them kept, so that a failed run's log outlives its job folder.
+"""
+
+import json
 import os
 import shutil
+import subprocess
 import sys
 import tempfile
 import time
@@ -17,28 +27,43 @@ from dataclasses import dataclass, field
 
 import bpy
 
-from . import importer, mesh_exchange, preferences
-from .render import RenderOptions, check_renderable, render_steps
-from .runner import CoreProcess, JobError, Progress, resolve_interpreter
+from ..meshformer_core.shared import layout, protocol
+from ..meshformer_core.shared import options as defaults
+from . import importer, mesh_exchange, preferences, previews
+from .render import FrozenSource, RenderOptions, check_renderable, render_steps
+from .runner import (
+    CoreProcess,
+    JobError,
+    Progress,
+    core_environment,
+    resolve_interpreter,
+)
 
-PRESETS = ("fast", "default", "high")
-ENGINES = ("fit", "network", "network+fit")
+PRESETS = defaults.PRESETS
+ENGINES = defaults.ENGINES
 # Shares of the progress bar.
 GENERATE_SHARES = {"render": 0.15, "core": 0.8, "import": 0.05}
 ENHANCE_SHARES = {"render": 0.4, "core": 0.55, "import": 0.05}
+OWNER_FILE = "owner.pid"
+LOGS_FOLDER = "logs"
+LOGS_KEPT = 20  # core logs kept in the job root's logs folder (the newest)
 
 
 @dataclass
 class GenerateOptions:
-    resolution: int = 320
-    samples: int = 16
+    resolution: int = defaults.RESOLUTION
+    samples: int = defaults.SAMPLES
     lighting: str = "FLAT"
-    preset: str = "default"
-    engine: str = "fit"
-    texture_size: int = 1024
+    view_count: int = 6  # rendered views for object input: one of layout.VIEW_COUNTS
+    preset: str = defaults.DEFAULT_PRESET
+    engine: str = defaults.DEFAULT_ENGINE
+    texture_size: int = defaults.TEXTURE_SIZE
     enhance: bool = True
-    enhance_strength: float = 0.9
+    enhance_strength: float = defaults.ENHANCE_STRENGTH
+    target_faces: int = 0  # the core's --target-faces: a face budget (0: none)
     pack_images: bool = True
+    hide_source: bool = True  # hide the source objects once the result is in (same undo step)
+    preview: bool = False  # make a turntable picture of the result for the panel (2-3 s more)
     threads: int = 0  # core CPU threads; 0: all
     python: str = ""  # empty: the add-on preferences' choice
     weights: str = ""  # empty: the add-on preferences' choice
@@ -48,12 +73,14 @@ class GenerateOptions:
 
 @dataclass
 class EnhanceOptions:
-    strength: float = 0.9  # weight of the normals; the core's position weight lam = 1 - strength
+    strength: float = defaults.ENHANCE_STRENGTH  # weight of the normals; core's lam = 1 - strength
     iterations: int = 3
     subdivide: int = 0
     in_place: bool = True
-    resolution: int = 320
-    samples: int = 16
+    modifiers: str = "BASE"  # mesh_exchange.MODIFIER_CHOICES
+    resolution: int = defaults.RESOLUTION
+    samples: int = defaults.SAMPLES
+    view_count: int = 6
     threads: int = 0
     python: str = ""
     job_folder: str = ""
@@ -65,6 +92,8 @@ class Result:
     object: object  # the new (Generate) or enhanced (Enhance) bpy object; None for reconstruct
     outputs: dict  # the core's done event outputs
     timings: dict = field(default_factory=dict)  # seconds of render, core and import
+    objects: list = field(default_factory=list)  # every result of a one-per-object Generate
+    report: dict = field(default_factory=dict)  # the core's report.json (Generate)
 
     def timing_text(self):
         total = sum(self.timings.values())
@@ -72,16 +101,80 @@ class Result:
         return f"{total:.1f} s ({parts})"
 
 
+def job_root(job_folder=""):
+    """The folder that holds the job folders: `job_folder`, else the preferences' Job Folder,
+    else the extension's user folder; a `JobError` with the fix when it cannot be used."""
+    prefs = preferences.get_preferences()
+    chosen = job_folder or (prefs.job_folder if prefs else "")
+    if not chosen:
+        return preferences.user_folder("jobs")
+    if chosen.startswith("//") and not bpy.data.filepath:
+        raise JobError(f"The job folder {chosen} is relative to the .blend file, which is not "
+                       "saved yet",
+                       "save the file first, or set an absolute 'Job Folder' in Edit > "
+                       "Preferences > Add-ons > MeshFormer")
+    root = os.path.abspath(bpy.path.abspath(chosen))
+    try:
+        os.makedirs(root, exist_ok=True)
+        probe = tempfile.mkdtemp(prefix=".write-test-", dir=root)
+        os.rmdir(probe)
+    except OSError as error:
+        raise JobError(f"The job folder {root} cannot be written: {error.strerror}",
+                       "choose a folder you can write to as 'Job Folder' in Edit > Preferences "
+                       "> Add-ons > MeshFormer") from error
+    return root
+
+
+def remove_stale_jobs(root):
+    """Remove the job folders in `root` whose owning Blender process no longer runs; returns
+    their names."""
+    removed = []
+    for name in sorted(os.listdir(root)):
+        owner = os.path.join(root, name, OWNER_FILE)
+        if not name.startswith("job-") or not os.path.isfile(owner):
+            continue
+        try:
+            with open(owner) as stream:
+                pid = int(stream.read().strip() or 0)
+        except (OSError, ValueError):
+            pid = 0
+        if pid != os.getpid() and not protocol.pid_alive(pid):
+            shutil.rmtree(os.path.join(root, name), ignore_errors=True)
+            removed.append(name)
+    return removed
+
+
 def _new_job_folder(job_folder):
-    root = job_folder or preferences.job_root()
-    os.makedirs(root, exist_ok=True)
-    return tempfile.mkdtemp(prefix=time.strftime("job-%Y%m%d-%H%M%S-"), dir=root)
+    """A new job folder (owned by this process) in the job root; stale ones are removed first.
+    Returns (job folder, core log path)."""
+    root = job_root(job_folder)
+    remove_stale_jobs(root)
+    job = tempfile.mkdtemp(prefix=time.strftime("job-%Y%m%d-%H%M%S-"), dir=root)
+    with open(os.path.join(job, OWNER_FILE), "w") as stream:
+        stream.write(str(os.getpid()))
+    logs = os.path.join(root, LOGS_FOLDER)
+    os.makedirs(logs, exist_ok=True)
+    for old in sorted(os.listdir(logs))[:-LOGS_KEPT]:
+        os.remove(os.path.join(logs, old))
+    return job, os.path.join(logs, os.path.basename(job) + ".log")
+
+
+def _release_job_folder(job, keep):
+    """At the end of a job: remove its folder, or (`keep`) keep it, no longer owned."""
+    if keep:
+        os.remove(os.path.join(job, OWNER_FILE))
+    else:
+        shutil.rmtree(job, ignore_errors=True)
 
 
 def _render_options(options):
+    if options.view_count not in layout.VIEW_COUNTS:
+        raise JobError(f"Views must be one of {', '.join(map(str, layout.VIEW_COUNTS))} (got "
+                       f"{options.view_count})", "choose 6, 12 or 24 views")
     return RenderOptions(resolution=options.resolution, samples=options.samples,
                          lighting=getattr(options, "lighting", "FLAT"),
-                         device=options.device or preferences.render_device())
+                         device=options.device or preferences.render_device(),
+                         view_count=options.view_count)
 
 
 def _scaled(steps, stage, start, share):
@@ -123,6 +216,8 @@ def _reconstruct_args(options, views_dir, out_dir, zero123pp):
         args.append("--no-enhance")
     if options.engine != "fit":
         args += ["--weights", _weights(options)]
+    if options.target_faces:
+        args += ["--target-faces", str(options.target_faces)]
     return _core_args(options.threads, "reconstruct", *args)
 
 
@@ -135,7 +230,7 @@ def _weights(options):
     return weights
 
 
-def _check_options(options):
+def check_options(options, python):
     """Refuse bad settings before anything is rendered."""
     if options.preset not in PRESETS:
         raise JobError(f"Unknown preset {options.preset!r}", f"use one of {', '.join(PRESETS)}")
@@ -143,34 +238,54 @@ def _check_options(options):
         raise JobError(f"Unknown engine {options.engine!r}", f"use one of {', '.join(ENGINES)}")
     if options.engine != "fit":
         _weights(options)
+    if 0 < options.target_faces < defaults.MIN_TARGET_FACES:
+        raise JobError(f"Target faces must be 0 (no budget) or at least "
+                       f"{defaults.MIN_TARGET_FACES} (got {options.target_faces})",
+                       f"set it to 0 or to {defaults.MIN_TARGET_FACES} or more")
 
 
 def reconstruct_steps(objects=None, out_dir=None, options=None, views=None, zero123pp=None,
-                      poll_timeout=0.25):
+                      poll_timeout=0.25, log_path=None):
     """Render `objects` (or take the view-set folder `views`, or the Zero123++ grid images
     `zero123pp` = (rgb, normal)) and run `meshformer reconstruct` into `out_dir`. Returns the
-    step generator; its result is a `Result` with object None."""
+    step generator; its result is a `Result` with object None and, when views were rendered,
+    `outputs["source_centre"]`, the world bounding-box centre of what was rendered."""
     options = options or GenerateOptions()
-    _check_options(options)
-    if views is None and zero123pp is None:
-        objects = check_renderable(objects)
     process_python = resolve_interpreter(options.python or preferences.core_python())
+    check_options(options, process_python)
+    names = None
+    if views is None and zero123pp is None:
+        names = [obj.name for obj in check_renderable(objects)]
+        render_options = _render_options(options)
     out_dir = os.path.abspath(out_dir)
 
     def steps():
         timings = {}
         views_dir = views
         work = None
+        centre = None
         try:
-            if objects and views is None and zero123pp is None:
-                work = tempfile.mkdtemp(prefix="views-", dir=os.path.dirname(out_dir) or None)
+            if names:
+                parent = os.path.dirname(out_dir)
+                try:
+                    os.makedirs(parent, exist_ok=True)
+                    work = tempfile.mkdtemp(prefix="views-", dir=parent)
+                except OSError as error:
+                    raise JobError(f"The output folder {out_dir} cannot be written: "
+                                   f"{error.strerror}", "choose a folder you can write to") \
+                        from error
                 views_dir = os.path.join(work, "views")
                 started = time.perf_counter()
-                yield from _scaled(render_steps(objects, views_dir, _render_options(options)),
-                                   "render", 0.0, GENERATE_SHARES["render"])
+                rendered = yield from _scaled(
+                    render_steps([bpy.data.objects.get(name) for name in names], views_dir,
+                                 render_options),
+                    "render", 0.0, GENERATE_SHARES["render"])
+                centre = rendered.centre
                 timings["render"] = time.perf_counter() - started
+                previews.show_views(views_dir, rendered.transforms)
             process = CoreProcess(process_python,
-                                  _reconstruct_args(options, views_dir, out_dir, zero123pp))
+                                  _reconstruct_args(options, views_dir, out_dir, zero123pp),
+                                  log_path)
             started = time.perf_counter()
             outputs = yield from _core_steps(process, GENERATE_SHARES["render"],
                                              GENERATE_SHARES["core"], poll_timeout)
@@ -178,6 +293,8 @@ def reconstruct_steps(objects=None, out_dir=None, options=None, views=None, zero
         finally:
             if work:
                 shutil.rmtree(work, ignore_errors=True)
+        if centre is not None:
+            outputs["source_centre"] = centre
         return Result(None, outputs, timings)
 
     return steps()
@@ -192,19 +309,62 @@ def result_name(objects, views=None, zero123pp=None):
     return f"{os.path.splitext(os.path.basename(os.path.normpath(folder)))[0]}_meshformer"
 
 
+PREVIEW_VIEWS, PREVIEW_SIZE = 4, 128  # the result's turntable picture: views, pixels each
+
+
+def _preview_steps(python, glb, png, poll_timeout):
+    """`meshformer preview` of the result into `png`, yielding while it runs; returns the path,
+    or None when it failed (a missing picture is no reason to fail the job)."""
+    command = [python, "-m", "meshformer_core", "--parent-pid", str(os.getpid()), "preview", glb,
+               "-o", png, "--views", str(PREVIEW_VIEWS), "--size", str(PREVIEW_SIZE)]
+    try:
+        process = subprocess.Popen(command, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                                   stderr=subprocess.DEVNULL, env=core_environment())
+    except OSError:
+        return None
+    try:
+        while process.poll() is None:
+            time.sleep(poll_timeout)
+            yield Progress("preview", 1.0 - GENERATE_SHARES["import"], "picturing the result")
+    finally:
+        if process.poll() is None:
+            process.kill()
+            process.wait()
+    return png if process.returncode == 0 and os.path.isfile(png) else None
+
+
+def hide_objects(names, scene_name):
+    """Hide the objects `names` in the viewport of scene `scene_name` (in the active view layer
+    when that scene is the active one, else in its first)."""
+    scene = bpy.data.scenes.get(scene_name)
+    if scene is None:
+        return
+    view_layer = bpy.context.view_layer if bpy.context.scene == scene else scene.view_layers[0]
+    for name in names:
+        obj = bpy.data.objects.get(name)
+        if obj is not None and obj.name in view_layer.objects:
+            obj.hide_set(True, view_layer=view_layer)
+
+
 def generate_steps(objects=None, options=None, views=None, zero123pp=None, poll_timeout=0.25):
-    """Generate: reconstruct into a new job folder, then import the result. Returns the step
-    generator; its `Result.object` is the imported object. The job folder is removed at the end
-    unless the images stay external (then they live in its `out` folder)."""
+    """Generate: reconstruct into a new job folder, then import the result into the scene that
+    was active when it started (whatever is active when it ends), its origin at the source's
+    bounding-box centre, and hide the source (option `hide_source`). Returns the step
+    generator; its `Result.object` is the imported object and `Result.report` the core's
+    report.json. The job folder is removed at the end unless the images stay external (then
+    they live in its `out` folder)."""
     options = options or GenerateOptions()
     if views is None and zero123pp is None:
         objects = check_renderable(objects)
+    sources = [obj.name for obj in objects or []] if views is None and zero123pp is None else []
     name = result_name(objects, views, zero123pp)
-    job = _new_job_folder(options.job_folder)
+    scene_name = bpy.context.scene.name
+    python = resolve_interpreter(options.python or preferences.core_python())
+    job, log_path = _new_job_folder(options.job_folder)
     out_dir = os.path.join(job, "out")
     try:
         reconstruct = reconstruct_steps(objects, out_dir, options, views, zero123pp,
-                                        poll_timeout)
+                                        poll_timeout, log_path)
     except JobError:
         shutil.rmtree(job, ignore_errors=True)
         raise
@@ -213,59 +373,132 @@ def generate_steps(objects=None, options=None, views=None, zero123pp=None, poll_
         succeeded = False
         try:
             result = yield from reconstruct
+            picture = None
+            if options.preview:  # before the import: a cancel now leaves nothing in the scene
+                picture = yield from _preview_steps(
+                    python, os.path.join(out_dir, "mesh.glb"),
+                    os.path.join(preferences.user_folder("previews"), "result.png"), poll_timeout)
             yield Progress("import", 1.0 - GENERATE_SHARES["import"], "importing the mesh")
             started = time.perf_counter()
-            result.object = importer.import_result(out_dir, name, options.pack_images)
+            result.object = importer.import_result(out_dir, name, options.pack_images,
+                                                   scene_name,
+                                                   result.outputs.get("source_centre"))
+            if options.hide_source:
+                hide_objects(sources, scene_name)
             result.timings["import"] = time.perf_counter() - started
+            result.objects = [result.object]
+            with open(os.path.join(out_dir, "report.json")) as stream:
+                result.report = json.load(stream)
+            if picture:
+                previews.show_result(picture)
             succeeded = True
             return result
         finally:
-            if not (succeeded and not options.pack_images):
-                shutil.rmtree(job, ignore_errors=True)
+            _release_job_folder(job, keep=succeeded and not options.pack_images)
 
     return steps()
 
 
+def generate_each_steps(objects, options=None, poll_timeout=0.25):
+    """Generate once per object of `objects` that has a surface (one result each, in turn).
+    Returns the step generator; its `Result.objects` are the results, `.object` the last."""
+    options = options or GenerateOptions()
+    names = [obj.name for obj in check_renderable(objects)]
+    resolve_interpreter(options.python or preferences.core_python())
+
+    def steps():
+        results = []
+        for index, name in enumerate(names):
+            obj = bpy.data.objects.get(name)
+            if obj is None:
+                raise JobError(f"{name} was removed during the run (by Undo?)",
+                               "run Generate again")
+            for progress in _steps_in(generate_steps([obj], options, poll_timeout=poll_timeout),
+                                      results):
+                yield Progress(progress.stage, (index + progress.fraction) / len(names),
+                               f"{name}: {progress.message}")
+        total = Result(results[-1].object, results[-1].outputs,
+                       objects=[result.object for result in results])
+        for result in results:
+            for stage, seconds in result.timings.items():
+                total.timings[stage] = total.timings.get(stage, 0.0) + seconds
+        return total
+
+    return steps()
+
+
+def _steps_in(steps, results):
+    """Yield from the step generator `steps`, appending its result to `results`."""
+    results.append((yield from steps))
+
+
 def enhance_steps(obj, options=None, poll_timeout=0.25):
-    """Enhance Selected: render the six views of mesh object `obj`, run `meshformer enhance` on
-    its own mesh with their normals as targets, and write the result back (in place or as a
-    copy). Returns the step generator; its `Result.object` carries the enhanced geometry."""
+    """Enhance Selected: render the views of mesh object `obj` (the geometry that is solved, see
+    mesh_exchange), run `meshformer enhance` on it with their normals as targets, and write the
+    result back (in place or as a copy). Returns the step generator; its `Result.object`
+    carries the enhanced geometry."""
     options = options or EnhanceOptions()
     if obj is None or obj.type != 'MESH':
         raise JobError("Enhance needs a mesh object: select one and make it active",
                        "curves and text can be converted with Object > Convert > Mesh first")
+    if obj.mode != 'OBJECT':
+        raise JobError(f"Enhance Selected works in Object Mode ({obj.name} is in "
+                       f"{obj.mode.replace('_', ' ').title()} Mode)",
+                       "press Tab (or use the mode menu) to go back to Object Mode")
     if len(obj.data.polygons) == 0:
         raise JobError(f"{obj.name} has no faces to enhance", "select a mesh with faces")
+    if options.modifiers not in mesh_exchange.MODIFIER_CHOICES:
+        raise JobError(f"Unknown modifier choice {options.modifiers!r}",
+                       f"use one of {', '.join(mesh_exchange.MODIFIER_CHOICES)}")
+    if options.subdivide and options.in_place and obj.data.shape_keys is not None \
+            and options.modifiers == "BASE":
+        raise JobError(f"Subdivide First would drop {obj.name}'s shape keys",
+                       "turn off 'In Place' (the result goes to a copy) or set Subdivide First "
+                       "to 0")
     process_python = resolve_interpreter(options.python or preferences.core_python())
+    render_options = _render_options(options)
     lam = min(0.99, max(0.01, 1.0 - options.strength))
-    job = _new_job_folder(options.job_folder)
+    job, log_path = _new_job_folder(options.job_folder)
+    name = obj.name
 
     def steps():
         timings = {}
+        prepared = None
         try:
+            source = bpy.data.objects.get(name)
+            if source is None:
+                raise JobError(f"{name} was removed before Enhance started",
+                               "run Enhance Selected again")
+            prepared = mesh_exchange.prepare(source, options.modifiers)
             source_path = os.path.join(job, "input.obj")
             enhanced_path = os.path.join(job, "enhanced.obj")
             views_dir = os.path.join(job, "views")
-            mesh_exchange.write_obj(source_path, *mesh_exchange.world_triangles(obj))
+            mesh_exchange.write_obj(source_path, mesh_exchange.world_vertices(prepared),
+                                    prepared.triangles)
             started = time.perf_counter()
-            yield from _scaled(render_steps([obj], views_dir, _render_options(options)),
-                               "render", 0.0, ENHANCE_SHARES["render"])
+            yield from _scaled(render_steps(None, views_dir, render_options, [FrozenSource(
+                prepared.mesh_name, prepared.matrix_world, prepared.materials)]),
+                "render", 0.0, ENHANCE_SHARES["render"])
             timings["render"] = time.perf_counter() - started
             process = CoreProcess(process_python, _core_args(
                 options.threads, "enhance", source_path, "-o", enhanced_path,
                 "--views", views_dir, "--lam", f"{lam:.4f}",
-                "--iterations", str(options.iterations), "--subdivide", str(options.subdivide)))
+                "--iterations", str(options.iterations), "--subdivide", str(options.subdivide)),
+                log_path)
             started = time.perf_counter()
             outputs = yield from _core_steps(process, ENHANCE_SHARES["render"],
                                              ENHANCE_SHARES["core"], poll_timeout)
             timings["core"] = time.perf_counter() - started
             yield Progress("import", 1.0 - ENHANCE_SHARES["import"], "writing the geometry back")
             started = time.perf_counter()
-            target = mesh_exchange.apply_enhanced(obj, *mesh_exchange.read_obj(enhanced_path),
-                                                  in_place=options.in_place)
+            target = mesh_exchange.write_back(prepared, *mesh_exchange.read_obj(enhanced_path),
+                                              in_place=options.in_place)
+            prepared = None  # its mesh is used up
             timings["import"] = time.perf_counter() - started
-            return Result(target, outputs, timings)
+            return Result(target, outputs, timings, objects=[target])
         finally:
+            if prepared is not None and prepared.mesh_name in bpy.data.meshes:
+                bpy.data.meshes.remove(bpy.data.meshes[prepared.mesh_name])
             shutil.rmtree(job, ignore_errors=True)
 
     return steps()

@@ -25,7 +25,7 @@ REPO_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, REPO_ROOT)  # run as a script from anywhere
 
 from meshformer_core.enhance import combine_positions_normals  # noqa: E402
-from meshformer_core.mesh import vertex_normals  # noqa: E402
+from meshformer_core.geometry.mesh import vertex_normals  # noqa: E402
 
 
 def bumpy_sphere(subdivisions=6):
@@ -77,9 +77,9 @@ def torus(rings=280, sides=144):
 
 def shared_mesh(name, subdivisions):
     """Clean vertices, faces of a development mesh, normalised and midpoint-subdivided."""
-    from meshformer_core.enhance import subdivide
-    from meshformer_core.mesh import normalized_to_sphere
-    from meshformer_core.mesh_io import load_mesh
+    from meshformer_core.geometry.meshops import subdivide_midpoint as subdivide
+    from meshformer_core.formats.mesh_io import load_mesh
+    from meshformer_core.geometry.mesh import normalized_to_sphere
 
     mesh = normalized_to_sphere(load_mesh(os.path.join(REPO_ROOT, "..", "shared", "data",
                                                        "meshes", name + ".obj")))

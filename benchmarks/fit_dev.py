@@ -2,7 +2,7 @@
 
 Each mesh of MESH_DIR (default ../shared/data/meshes) is normalised into a sphere of radius 0.5
 at the origin, rendered in the six standard views with the core's rasteriser (320x320, 30 degree
-FOV), reconstructed by `fine.fit_geometry`, and scored (metrics.evaluate, geometry only) for the
+FOV), reconstructed by `fit.engine.fit_geometry`, and scored (metrics.evaluate, geometry only) for the
 visual hull and the fitted mesh. Prints one table; usage:
 `python benchmarks/fit_dev.py [--preset default] [--meshes cow,teapot] [MESH_DIR]`.
 """
@@ -17,11 +17,14 @@ import numpy as np
 REPO_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, REPO_ROOT)  # run as a script from anywhere
 
-from meshformer_core import fine, layout  # noqa: E402
-from meshformer_core.mesh import Mesh  # noqa: E402
-from meshformer_core.mesh_io import load_mesh  # noqa: E402
+from meshformer_core.fit import config as fit_config  # noqa: E402
+from meshformer_core.fit import engine as fit_engine  # noqa: E402
+from meshformer_core.formats.mesh_io import load_mesh  # noqa: E402
+from meshformer_core.geometry.mesh import Mesh  # noqa: E402
 from meshformer_core.metrics import evaluate  # noqa: E402
+from meshformer_core.geometry.cameras import standard_rig  # noqa: E402
 from meshformer_core.render import render_view_set  # noqa: E402
+from meshformer_core.shared import layout  # noqa: E402
 
 DEFAULT_DIR = os.path.join(REPO_ROOT, "..", "shared", "data", "meshes")
 
@@ -35,21 +38,21 @@ def normalised(mesh: Mesh) -> Mesh:
 
 def run_one(path: str, preset: str) -> dict:
     gt = normalised(load_mesh(path))
-    views = render_view_set(gt, np.array(layout.standard_cameras()), np.radians(layout.FOV_DEG),
-                            layout.RESOLUTION, layout.RESOLUTION)
+    views = render_view_set(gt, standard_rig(layout.RESOLUTION))
     start = time.perf_counter()
-    out = fine.fit_geometry(views, preset)
+    out = fit_engine.fit_geometry(views, fit_config.preset(preset))
     seconds = time.perf_counter() - start
-    hull = evaluate(Mesh(out["hull_vertices"], out["hull_faces"]), gt, colour=False)
-    fitted = evaluate(Mesh(out["vertices"], out["faces"]), gt, colour=False)
-    return dict(hull=hull, fitted=fitted, seconds=seconds, timings=out["timings"],
-                vertices=len(out["vertices"]))
+    hull = evaluate(Mesh(*fit_engine.hull_surface(views, fit_config.preset(preset))), gt,
+                    colour=False)
+    fitted = evaluate(Mesh(out.vertices, out.faces), gt, colour=False)
+    return dict(hull=hull, fitted=fitted, seconds=seconds, timings=out.timings,
+                vertices=len(out.vertices))
 
 
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("mesh_dir", nargs="?", default=DEFAULT_DIR)
-    parser.add_argument("--preset", default="default", choices=sorted(fine.PRESETS))
+    parser.add_argument("--preset", default="default", choices=sorted(fit_config.PRESETS))
     parser.add_argument("--meshes", default="cow,teapot,fandisk,suzanne,spot")
     args = parser.parse_args()
     print(f"preset {args.preset}; F@0.05 / Chamfer / share of normals within 10 degrees")

@@ -12,11 +12,9 @@ import os
 import sys
 import traceback
 
-from meshformer_core import protocol
-from meshformer_core.errors import InputError
-
-PRESETS = ("fast", "default", "high")
-ENGINES = ("fit", "network", "network+fit")
+from meshformer_core.shared import options as defaults
+from meshformer_core.shared import protocol
+from meshformer_core.shared.errors import InputError
 
 
 def _add_progress(parser):
@@ -32,26 +30,60 @@ def _strength(text):
     return value
 
 
+def _face_budget(text):
+    value = int(text)
+    if value != 0 and value < defaults.MIN_TARGET_FACES:
+        raise argparse.ArgumentTypeError(f"must be 0 (off) or at least {defaults.MIN_TARGET_FACES}")
+    return value
+
+
+def _add_layout(parser, required=False):
+    parser.add_argument("--layout", choices=defaults.LAYOUTS, required=required,
+                        help="read a generator's own output files (docs/ARCHITECTURE.md, "
+                             "'Generator layouts') instead of a view set")
+    parser.add_argument("--ortho-scale", type=float, metavar="S",
+                        help="with --layout: the views' width in world units, overriding the "
+                             "layout's (e.g. 256 / crop_size for Wonder3D)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="meshformer", description=__doc__.splitlines()[0])
     parser.add_argument("--threads", type=int, default=0,
                         help="CPU threads for torch and numpy (default: all cores)")
+    parser.add_argument("--parent-pid", type=int, default=0, metavar="PID",
+                        help="exit when process PID ends (the add-on passes Blender's pid); "
+                             "with --progress jsonl the parent process is watched anyway")
     sub = parser.add_subparsers(dest="command", required=True)
 
     p = sub.add_parser("reconstruct", help="view set -> enhanced, UV-textured mesh")
-    p.add_argument("views", nargs="?", help="view-set folder (transforms.json)")
+    p.add_argument("views", nargs="*", metavar="VIEWS",
+                   help="view-set folder (transforms.json), or with --layout the generator's "
+                        "files (SOURCE [NORMALS])")
     p.add_argument("-o", "--out", required=True, help="output folder (replaced on success)")
     p.add_argument("--zero123pp", nargs=2, metavar=("RGB_GRID", "NORMAL_GRID"),
-                   help="read Zero123++ v1.2 grid images instead of a view set")
-    p.add_argument("--preset", choices=PRESETS, default="default")
-    p.add_argument("--engine", choices=ENGINES, default="fit")
+                   help="read Zero123++ v1.2 grid images (= --layout zero123pp RGB NORMAL)")
+    _add_layout(p)
+    p.add_argument("--preset", choices=defaults.PRESETS, default=defaults.DEFAULT_PRESET)
+    p.add_argument("--engine", choices=defaults.ENGINES, default=defaults.DEFAULT_ENGINE)
     p.add_argument("--weights", help="network checkpoint (engine network / network+fit)")
-    p.add_argument("--texture-size", type=int, default=1024)
+    p.add_argument("--texture-size", type=int, default=defaults.TEXTURE_SIZE)
     p.add_argument("--no-enhance", action="store_true", help="skip the geometry enhancement")
-    p.add_argument("--enhance-strength", type=_strength, default=0.9,
+    p.add_argument("--enhance-strength", type=_strength, default=defaults.ENHANCE_STRENGTH,
                    help="0..1, the weight of the normal term (position weight = 1 - strength)")
+    p.add_argument("--target-faces", type=_face_budget, default=0, metavar="N",
+                   help="face budget: decimate the mesh to about N faces before UV and baking, "
+                        "its detail kept in the normal map (default 0: every face)")
     _add_progress(p)
     p.set_defaults(handler=cmd_reconstruct)
+
+    p = sub.add_parser("views", help="view-set tools")
+    views_sub = p.add_subparsers(dest="views_command", required=True)
+    q = views_sub.add_parser("import", help="a generator's output files -> a view set")
+    q.add_argument("sources", nargs="+", metavar="SOURCE",
+                   help="the generator's scene folder, or its colour grid [and normal grid]")
+    q.add_argument("-o", "--out", required=True, help="view-set folder to write")
+    _add_layout(q, required=True)
+    q.set_defaults(handler=cmd_views_import)
 
     p = sub.add_parser("enhance", help="Nehab geometry enhancement of any mesh")
     p.add_argument("mesh")
@@ -73,12 +105,15 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("render", help="render a view set of a mesh (standard layout)")
     p.add_argument("mesh")
     p.add_argument("-o", "--out", required=True, help="view-set folder to write")
-    p.add_argument("--resolution", type=int, default=320)
+    p.add_argument("--resolution", type=int, default=defaults.RESOLUTION)
     p.add_argument("--distance", type=float, default=2.0)
     p.add_argument("--normalize", action="store_true",
                    help="first fit the mesh into a sphere of radius 0.5 at the origin")
     p.add_argument("--camera-normals", action="store_true",
                    help="write camera-space normal maps (normal_space: camera)")
+    p.add_argument("--ortho-scale", type=float, metavar="S",
+                   help="orthographic cameras S world units wide (Blender's ortho_scale) "
+                        "instead of the 30 degree perspective ones")
     p.set_defaults(handler=cmd_render)
 
     p = sub.add_parser("preview", help="turntable contact sheet of a mesh")
@@ -106,22 +141,43 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def cmd_reconstruct(args) -> int:
-    from meshformer_core import pipeline, views as views_io
+    from meshformer_core import pipeline
+    from meshformer_core.formats import layouts
+    from meshformer_core.formats import viewset as views_io
 
     reporter = args.reporter
     reporter.progress("load", 0.0, "reading views")
-    if args.zero123pp:
-        views = views_io.load_zero123pp(*args.zero123pp)
-    elif args.views:
-        views = views_io.load_view_set(args.views)
+    if args.zero123pp or args.layout:
+        if args.zero123pp and (args.views or args.layout not in (None, "zero123pp")):
+            raise InputError("--zero123pp takes the two grids and nothing else",
+                             "use either --zero123pp RGB_GRID NORMAL_GRID or --layout NAME SOURCE")
+        views = layouts.import_layout(args.layout or "zero123pp", args.zero123pp or args.views,
+                                      args.ortho_scale)
+    elif args.ortho_scale is not None:
+        raise InputError("--ortho-scale applies only with --layout",
+                         "a view set's transforms.json carries its own ortho_scale")
+    elif len(args.views) == 1:
+        views = views_io.load_view_set(args.views[0])
     else:
-        raise InputError("no input: give a view-set folder or --zero123pp RGB_GRID NORMAL_GRID",
-                         "e.g. meshformer reconstruct my_views -o out")
+        raise InputError("give one view-set folder, or --layout NAME SOURCE",
+                         "e.g. meshformer reconstruct my_views -o out, or meshformer reconstruct "
+                         "--layout wonder3d outputs/cropsize-192-cfg1.0/owl -o out")
     options = pipeline.Options(preset=args.preset, engine=args.engine, weights=args.weights,
                                texture_size=args.texture_size, enhance=not args.no_enhance,
-                               enhance_strength=args.enhance_strength)
+                               enhance_strength=args.enhance_strength,
+                               target_faces=args.target_faces)
     outputs = pipeline.reconstruct(views, args.out, options, reporter)
     reporter.done(outputs)
+    return protocol.EXIT_OK
+
+
+def cmd_views_import(args) -> int:
+    from meshformer_core.formats import layouts
+    from meshformer_core.formats import viewset as views_io
+
+    views = layouts.import_layout(args.layout, args.sources, args.ortho_scale)
+    views_io.write_view_set(views, args.out)
+    print(os.path.abspath(args.out))
     return protocol.EXIT_OK
 
 
@@ -140,15 +196,23 @@ def cmd_enhance(args) -> int:
 def cmd_render(args) -> int:
     import numpy as np
 
-    from meshformer_core import layout, mesh_io, render, views as views_io
-    from meshformer_core.mesh import normalized_to_sphere
+    from meshformer_core import render
+    from meshformer_core.formats import mesh_io
+    from meshformer_core.formats import viewset as views_io
+    from meshformer_core.geometry.cameras import rig
+    from meshformer_core.geometry.mesh import normalized_to_sphere
+    from meshformer_core.shared import layout
 
+    if args.ortho_scale is not None and not args.ortho_scale > 0:
+        raise InputError(f"--ortho-scale {args.ortho_scale} is not positive",
+                         "give the width of the orthographic view in world units, e.g. 1.35")
     mesh = mesh_io.load_mesh(args.mesh)
     if args.normalize:
         mesh = normalized_to_sphere(mesh)
-    cameras = np.array(layout.standard_cameras(distance=args.distance))
-    views = render.render_view_set(mesh, cameras, np.radians(layout.FOV_DEG),
-                                   args.resolution, args.resolution)
+    c2w = layout.standard_cameras(distance=args.distance)
+    intrinsics = {"ortho_scale": args.ortho_scale} if args.ortho_scale is not None \
+        else {"fov_x": np.radians(layout.FOV_DEG)}
+    views = render.render_view_set(mesh, rig(c2w, args.resolution, args.resolution, **intrinsics))
     views_io.write_view_set(views, args.out,
                             normal_space="camera" if args.camera_normals else "world")
     print(os.path.abspath(args.out))
@@ -156,7 +220,8 @@ def cmd_render(args) -> int:
 
 
 def cmd_preview(args) -> int:
-    from meshformer_core import mesh_io, preview
+    from meshformer_core import preview
+    from meshformer_core.formats import mesh_io
 
     preview.preview(mesh_io.load_mesh(args.mesh), args.out, views=args.views, size=args.size)
     print(os.path.abspath(args.out))
@@ -164,7 +229,8 @@ def cmd_preview(args) -> int:
 
 
 def cmd_evaluate(args) -> int:
-    from meshformer_core import mesh_io, metrics
+    from meshformer_core import metrics
+    from meshformer_core.formats import mesh_io
 
     scores = metrics.evaluate(mesh_io.load_mesh(args.pred), mesh_io.load_mesh(args.gt),
                               samples=args.samples, colour=not args.no_colour)
@@ -189,6 +255,15 @@ def _set_threads(threads: int) -> None:
         torch = sys.modules.get("torch")
         if torch is not None:
             torch.set_num_threads(threads)
+
+
+def _watch_parent(args) -> None:
+    """With --parent-pid, or under a caller reading --progress jsonl (on POSIX, where a dead
+    parent shows as a changed parent pid), exit once that parent is gone."""
+    if args.parent_pid:
+        protocol.exit_when_parent_dies(args.parent_pid)
+    elif getattr(args, "progress", None) == "jsonl" and os.name == "posix" and os.getppid() > 1:
+        protocol.exit_when_parent_dies(os.getppid())
 
 
 def _progress_mode(argv) -> str:
@@ -219,6 +294,7 @@ def main(argv=None) -> int:
         return _wrong_interpreter(reporter, error)
     args = parser.parse_args(argv)
     _set_threads(args.threads)
+    _watch_parent(args)
     args.reporter = reporter
     try:
         return args.handler(args)

@@ -12,8 +12,10 @@ import time
 
 import numpy as np
 
-from meshformer_core import layout, pipeline, preview, protocol, render
-from meshformer_core.mesh import Mesh
+from meshformer_core import pipeline, preview, render
+from meshformer_core.geometry.cameras import rig
+from meshformer_core.geometry.mesh import Mesh
+from meshformer_core.shared import layout, protocol
 
 
 def striped_torus(major: float = 0.32, minor: float = 0.13, rings: int = 96,
@@ -41,13 +43,13 @@ def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     out_dir = argv[0] if argv else os.path.join("out", "demo")
     started = time.perf_counter()
-    cameras = np.array(layout.standard_cameras())
-    views = render.render_view_set(striped_torus(), cameras, np.radians(layout.FOV_DEG),
-                                   layout.RESOLUTION, layout.RESOLUTION)
+    cameras = rig(layout.standard_cameras(), layout.RESOLUTION, layout.RESOLUTION,
+                  fov_x=np.radians(layout.FOV_DEG))
+    views = render.render_view_set(striped_torus(), cameras)
     outputs = pipeline.reconstruct(views, out_dir, pipeline.Options(),
                                    protocol.Reporter("bar"))
     picture = os.path.join(out_dir, "preview.png")
-    from meshformer_core import mesh_io
+    from meshformer_core.formats import mesh_io
     preview.preview(mesh_io.load_mesh(outputs["glb"]), picture)
     print(f"wrote {outputs['glb']} and {os.path.abspath(picture)} "
           f"in {time.perf_counter() - started:.1f} s")

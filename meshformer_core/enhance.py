@@ -1,4 +1,4 @@
-"""Stage 4: geometry enhancement, Nehab et al. 2005 ("Efficiently combining positions and normals
+"""Geometry enhancement, Nehab et al. 2005 ("Efficiently combining positions and normals
 for precise 3D geometry"), and the multi-view normal targets it aligns the mesh to.
 
 `combine_positions_normals` has one unknown per vertex, its displacement d_i along a move
@@ -27,27 +27,15 @@ All arrays are world frame (Z up); faces counter-clockwise seen from outside.
 
 import numpy as np
 import scipy.sparse as sp
-from scipy import ndimage
 from scipy.sparse.linalg import cg
 
-from .mesh import vertex_normals
+from meshformer_core.geometry.cameras import directions_to_camera, project
+from meshformer_core.geometry.mesh import vertex_normals
+from meshformer_core.geometry.meshops import unique_edges
+from meshformer_core.geometry.raster import rasterize
+from meshformer_core.geometry.sampling import sample_masked
 
 CONVERGED = 1e-4  # largest change of a move direction (unit vector) that ends the iterations
-
-
-def edge_index(faces: np.ndarray):
-    """Undirected edges of a triangle mesh: edges (e, 2) int64, each once, lower index first, and
-    inverse (m, 3) int64, the edge of each face's sides 01, 12, 20."""
-    sides = np.sort(np.asarray(faces, dtype=np.int64)[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
-    n = int(sides.max()) + 1 if len(sides) else 1
-    # 1-D keys sort far faster than rows.
-    keys, inverse = np.unique(sides[:, 0] * n + sides[:, 1], return_inverse=True)
-    return np.stack([keys // n, keys % n], axis=1), inverse.reshape(-1, 3)
-
-
-def unique_edges(faces: np.ndarray) -> np.ndarray:
-    """(e, 2) int64 undirected edges of a triangle mesh, each once, lower index first."""
-    return edge_index(faces)[0]
 
 
 def _normal_system(vertices, directions, faces, targets, weights, lam, offsets):
@@ -131,60 +119,6 @@ def combine_positions_normals(vertices, faces, target_normals, weights=None, lam
     return v
 
 
-def subdivide(vertices, faces, times=1):
-    """Midpoint subdivision: each triangle into 4, `times` times (positions unchanged in shape).
-
-    vertices (n, d) (positions, optionally with extra coordinates such as UVs), faces (m, 3) ->
-    (n', d) float64, (4^times m, 3) int64; the original vertices
-    keep their indices, orientation is preserved.
-    """
-    v = np.asarray(vertices, dtype=np.float64)
-    f = np.asarray(faces, dtype=np.int64)
-    for _ in range(times):
-        edges, inverse = edge_index(f)
-        mid = len(v) + inverse  # (m, 3): midpoints of sides 01, 12, 20
-        v = np.concatenate([v, v[edges].mean(axis=1)], axis=0)
-        a, b, c = f[:, 0], f[:, 1], f[:, 2]
-        ab, bc, ca = mid[:, 0], mid[:, 1], mid[:, 2]
-        f = np.concatenate([np.stack(t, axis=1) for t in
-                            ((a, ab, ca), (ab, b, bc), (ca, bc, c), (ab, bc, ca))], axis=0)
-    return v, f
-
-
-def sample_image(image, mask, xy):
-    """Bilinear sampling of an image at sub-pixel positions, over masked pixels only.
-
-    image (h, w, k), mask (h, w) bool, xy (n, 2) image coordinates (pixel centres at half
-    integers, x right, y down). Returns values (n, k) float64 (the mask-weighted bilinear mean,
-    zeros where no masked pixel contributes) and coverage (n,) in [0, 1], the bilinear weight of
-    masked pixels.
-    """
-    h, w = mask.shape
-    u, v = xy[:, 0] - 0.5, xy[:, 1] - 0.5
-    u0, v0 = np.floor(u).astype(np.int64), np.floor(v).astype(np.int64)
-    fu, fv = u - u0, v - v0
-    values = np.zeros((len(xy), image.shape[-1]))
-    coverage = np.zeros(len(xy))
-    for du, dv, wt in ((0, 0, (1 - fu) * (1 - fv)), (1, 0, fu * (1 - fv)),
-                       (0, 1, (1 - fu) * fv), (1, 1, fu * fv)):
-        cu, cv = u0 + du, v0 + dv
-        inside = (cu >= 0) & (cu < w) & (cv >= 0) & (cv < h)
-        cu, cv = np.clip(cu, 0, w - 1), np.clip(cv, 0, h - 1)
-        wt = np.where(inside & mask[cv, cu], wt, 0.0)
-        values += wt[:, None] * image[cv, cu]
-        coverage += wt
-    return values / np.maximum(coverage, 1e-12)[:, None], coverage
-
-
-def sample_scalar(image, xy):
-    """Bilinear sampling of a scalar image (h, w) at image coordinates xy (n, 2) (pixel centres
-    at half integers, x right, y down), clamped to the border pixels -> (n,) float64. The
-    unmasked special case of `sample_image`, done by scipy in C."""
-    coords = np.stack([xy[:, 1] - 0.5, xy[:, 0] - 0.5])
-    return ndimage.map_coordinates(np.asarray(image, dtype=np.float64), coords, order=1,
-                                   mode="nearest")
-
-
 def _visible(depth_buffer, xy, depth, tolerance):
     """(n,) bool: a vertex is visible when its depth is not behind the z-buffer at its pixel by more than `tolerance` (metres)."""
     h, w = depth_buffer.shape
@@ -201,12 +135,9 @@ def gather_target_normals(vertices, faces, views, tolerance=None):
     takes a view's normal where it is visible there (its depth matches the z-buffer within
     `tolerance`, by default 1.5 mean edge lengths) and faces the camera; the views' bilinearly
     sampled normals are averaged with weight cos(angle between the vertex normal and the direction
-    to the camera). Returns normals (n, 3) unit (zeros where no view sees the vertex) and weights
-    (n,) in [0, 1], the largest of those cosines (0 = unseen).
+    back along its ray to the camera). Returns normals (n, 3) unit (zeros where no view sees the
+    vertex) and weights (n,) in [0, 1], the largest of those cosines (0 = unseen).
     """
-    from .cameras import project
-    from .render import rasterize
-
     vertices = np.asarray(vertices, dtype=np.float64)
     faces = np.asarray(faces, dtype=np.int64)
     normals = vertex_normals(vertices, faces)
@@ -216,12 +147,12 @@ def gather_target_normals(vertices, faces, views, tolerance=None):
     total = np.zeros_like(vertices)
     best = np.zeros(len(vertices))
     for k in np.flatnonzero(views.has_normal):
-        raster = rasterize(vertices, faces, views.c2w[k], views.fov_x, views.w, views.h)
-        xy, depth = project(vertices, views.c2w[k], views.fov_x, views.w, views.h)
-        to_camera = views.c2w[k][:3, 3] - vertices
-        to_camera /= np.linalg.norm(to_camera, axis=1, keepdims=True)
+        camera = views.camera(k)
+        raster = rasterize(vertices, faces, camera)
+        xy, depth = project(vertices, camera)
+        to_camera = directions_to_camera(vertices, camera)
         cosine = np.einsum("ij,ij->i", normals, to_camera)
-        sampled, coverage = sample_image(views.normal[k], views.mask[k], xy)
+        sampled, coverage = sample_masked(views.normal[k], views.mask[k], xy)
         seen = _visible(raster.depth, xy, depth, tolerance) & (cosine > 0) \
             & (coverage > 0.5)
         weight = np.where(seen, cosine, 0.0)

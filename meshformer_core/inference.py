@@ -5,13 +5,12 @@ MLP, and texture bakers that query the MLPs.
 Entry point for pipeline.py:
 
     run_network(views, weights_path, progress=None, refine_with_fit=False,
-                enhance_strength=0.9, texture_size=1024, device=None) -> dict
+                enhance_strength=ENHANCE_STRENGTH, texture_size=TEXTURE_SIZE,
+                device=None) -> EngineResult
 
-views is a views.ViewSet; the returned dict has vertices (n, 3) float64 world, faces (m, 3) int64,
-vertex_normals (n, 3) and vertex_colors (n, 3) (from the MLPs), vertex_normal_fn and colour_fn
-(world points (k, 3) -> (k, 3) unit normals / sRGB colours in [0, 1]), bake_albedo(mesh) and
-bake_normal_map(mesh) (a mesh with UVs -> (S, S, 3) uint8 maps, S = texture_size), timings
-{stage: seconds}, warnings [str]. progress(stage, fraction, message) sees "coarse", "fine",
+views is a ViewSet; the EngineResult (engines.py) has the vertices (n, 3) float64 world and faces
+(m, 3) int64, bakers that query the MLPs (a mesh with UVs -> (S, S, 3) uint8 maps,
+S = texture_size) and the timings. progress(stage, fraction, message) sees "coarse", "fine",
 "extract", "enhance".
 """
 
@@ -20,14 +19,15 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
-from scipy import ndimage
 
-from meshformer_core.cameras import scene_bounds
-from meshformer_core.errors import InputError
-from meshformer_core.extract import sparse_dual_marching_cubes
+from meshformer_core.engines import EngineResult
+from meshformer_core.geometry.cameras import scene_bounds
+from meshformer_core.geometry.extract import sparse_dual_marching_cubes
 from meshformer_core.model.config import ModelConfig
 from meshformer_core.model.meshformer import MeshFormer, build_model
 from meshformer_core.model.sparse_conv import SparseTensor
+from meshformer_core.shared.errors import InputError
+from meshformer_core.shared.options import ENHANCE_STRENGTH, TEXTURE_SIZE
 
 QUERY_CHUNK = 65536  # points per MLP query batch
 
@@ -51,14 +51,19 @@ def load_network(weights_path: str, device="cpu") -> MeshFormer:
 
 def view_inputs(views, device="cpu") -> dict:
     """Network inputs (batch of one) of a ViewSet: rgb composited on white, world normals (zeros
-    off the mask), cameras, and the box: the cameras' scene bounds (centre, radius = half-side)."""
+    off the mask), cameras, and the box: the cameras' scene bounds (centre, radius = half-side).
+    The network's projection is a pinhole shared by the views: orthographic frames, or frames of
+    different fields of view, raise InputError."""
+    if np.isnan(views.fov_x).any() or np.ptp(views.fov_x) > 1e-9:
+        raise InputError("the network engine takes perspective views sharing one field of view",
+                         "use --engine fit for orthographic or mixed views")
     mask = views.mask[..., None]
     rgb = np.where(mask, views.rgb, 1.0).astype(np.float32)
     normal = np.where(mask & views.has_normal[:, None, None, None], views.normal, 0.0).astype(np.float32)
-    center, radius = scene_bounds(views.c2w)
+    center, radius = scene_bounds(views.cameras())
     t = lambda a: torch.as_tensor(a, dtype=torch.float32, device=device)[None]  # noqa: E731
     return {"rgb": t(rgb).permute(0, 1, 4, 2, 3), "normal": t(normal).permute(0, 1, 4, 2, 3),
-            "c2w": t(views.c2w), "fov_x": t(views.fov_x), "center": t(center),
+            "c2w": t(views.c2w), "fov_x": t(views.fov_x[0]), "center": t(center),
             "half": t(radius), "valid": torch.ones(1, views.n, dtype=torch.bool, device=device)}
 
 
@@ -126,28 +131,24 @@ def predict(model: MeshFormer, inputs: dict, threshold=None, progress=None) -> N
 def _bake_colour(mesh, colour_fn, size: int) -> np.ndarray:
     """Colour map (size, size, 3) uint8 of a mesh with UVs from colour_fn at the texel points;
     uncovered texels take their nearest covered texel's colour (seam padding)."""
-    from meshformer_core.bake import texels
+    from meshformer_core.texture.bake import fill_outside, texels
 
     surface = texels(mesh, size)
-    image = np.zeros((size, size, 3), dtype=np.uint8)
-    image[surface.rows, surface.cols] = np.round(np.clip(colour_fn(surface.points), 0, 1) * 255)
-    empty = np.ones((size, size), dtype=bool)
-    empty[surface.rows, surface.cols] = False
-    if empty.all() or not empty.any():
-        return image
-    nearest = ndimage.distance_transform_edt(empty, return_distances=False, return_indices=True)
-    return image[nearest[0], nearest[1]]
+    colour = np.round(np.clip(colour_fn(surface.points), 0, 1) * 255).astype(np.uint8)
+    return fill_outside(colour, surface.rows, surface.cols, size)
 
 
 def run_network(views, weights_path: str, progress=None, refine_with_fit: bool = False,
-                enhance_strength: float = 0.9, texture_size: int = 1024, device=None) -> dict:
+                enhance_strength: float = ENHANCE_STRENGTH, texture_size: int = TEXTURE_SIZE,
+                device=None) -> EngineResult:
     """The network engine end to end up to the mesh (see the module docstring).
 
     enhance_strength in [0, 1] is 1 - the Nehab position weight; 0 skips the enhancement. With
     refine_with_fit the enhancement's target normals are the views' own normal maps (visibility
     aware, enhance.gather_target_normals) where a view sees the vertex, the normal MLP's elsewhere.
     """
-    from meshformer_core import bake, enhance
+    from meshformer_core import enhance
+    from meshformer_core.texture import bake
 
     device = device or ("cuda" if torch.cuda.is_available() else "cpu")
     timings, started = {}, time.perf_counter()
@@ -171,16 +172,8 @@ def run_network(views, weights_path: str, progress=None, refine_with_fit: bool =
         vertices = enhance.combine_positions_normals(vertices, geometry.faces, targets, weights,
                                                      lam=max(1.0 - enhance_strength, 1e-3))
         timings["enhance"] = time.perf_counter() - started
-    return {
-        "vertices": vertices,
-        "faces": geometry.faces,
-        "vertex_normals": geometry.normal(vertices),
-        "vertex_colors": geometry.colour(vertices).astype(np.float32),
-        "vertex_normal_fn": geometry.normal,
-        "colour_fn": geometry.colour,
-        "bake_albedo": lambda mesh: _bake_colour(mesh, geometry.colour, texture_size),
-        "bake_normal_map": lambda mesh: bake.bake_normal_map(mesh, size=texture_size,
-                                                             normal_fn=geometry.normal),
-        "timings": timings,
-        "warnings": [],
-    }
+    return EngineResult(
+        vertices, geometry.faces, timings,
+        bake_albedo=lambda mesh: _bake_colour(mesh, geometry.colour, texture_size),
+        bake_normal_map=lambda mesh: bake.bake_normal_map(mesh, size=texture_size,
+                                                          normal_fn=geometry.normal))

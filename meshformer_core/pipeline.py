@@ -1,7 +1,9 @@
 """The main job end to end: a view set in, an enhanced UV-textured mesh and its files out.
 
 Stages (protocol.RECONSTRUCT_STAGES): load, coarse, fine, extract, enhance (the geometry engine),
-then uv, bake, export here. Every stage's wall time goes into report.json.
+then decimate (with a face budget, Options.target_faces), uv, bake, export here. Under a face
+budget the normal map is baked from the full-resolution surface's normals (the detail the
+decimation took away), not from the views. Every stage's wall time goes into report.json.
 """
 
 import os
@@ -11,20 +13,35 @@ from typing import Optional
 
 import numpy as np
 
-from meshformer_core.errors import InputError
-from meshformer_core.mesh import Mesh
+from meshformer_core.engines import EngineResult
+from meshformer_core.geometry.mesh import Mesh
+from meshformer_core.shared import options as defaults
+from meshformer_core.shared.errors import InputError
+
+
+UV_FACE_LIMIT = 20_000
+"""faces: without a face budget, a mesh with more faces is decimated to this many before UV and
+baking (the normal map keeps the full surface's detail). xatlas' cost grows much faster than the
+face count: 20k faces unwrap in ~1.5 s of CPU, 82k took over 110 s (docs/decisions.md, Sixth
+session: face budget and UV speed)."""
+
+
+BUDGET_SLACK = 1.05
+"""a decimation that ends above this times the face budget is reported as a warning."""
 
 
 @dataclass
 class Options:
     """Settings of `reconstruct` (the CLI's flags)."""
 
-    preset: str = "default"           # fast | default | high
-    engine: str = "fit"               # fit | network | network+fit
-    weights: Optional[str] = None     # checkpoint for the network engines
-    texture_size: int = 1024
+    preset: str = defaults.DEFAULT_PRESET   # one of shared/options.PRESETS
+    engine: str = defaults.DEFAULT_ENGINE   # one of shared/options.ENGINES
+    weights: Optional[str] = None           # checkpoint for the network engines
+    texture_size: int = defaults.TEXTURE_SIZE
     enhance: bool = True
-    enhance_strength: float = 0.9     # weight of the normal term; position weight = 1 - strength
+    enhance_strength: float = defaults.ENHANCE_STRENGTH  # normal term; position weight 1 - it
+    target_faces: int = 0             # face budget: decimate to about this many faces (0: only
+                                      # meshes above UV_FACE_LIMIT, to that limit)
 
 
 class _StageClock:
@@ -59,21 +76,25 @@ def _check_writable(out_dir: str) -> None:
 
 
 def _view_warnings(views) -> list:
+    """Warnings about the input views: their cameras (viewset.camera_warnings), missing normals."""
+    from meshformer_core.formats.viewset import camera_warnings
+
+    warnings = camera_warnings(views)
     missing = [name for name, has in zip(views.names, views.has_normal) if not has]
-    if not missing:
-        return []
-    return [f"{len(missing)} of {views.n} frames have no normal map ({', '.join(missing[:3])}"
-            f"{', ...' if len(missing) > 3 else ''}): geometry there comes from the masks alone "
-            "and is less detailed"]
+    if missing:
+        warnings.append(f"{len(missing)} of {views.n} frames have no normal map "
+                        f"({', '.join(missing[:3])}{', ...' if len(missing) > 3 else ''}): geometry "
+                        "there comes from the masks alone and is less detailed")
+    return warnings
 
 
-def _geometry(views, options: Options, progress) -> dict:
-    """The engine's mesh: dict(vertices (n,3), faces (m,3), timings, ...)."""
+def _geometry(views, options: Options, progress) -> EngineResult:
+    """The engine's mesh, timings, warnings and (network) bakers."""
     if options.engine == "fit":
-        from meshformer_core import fine
-        return fine.fit_geometry(views, options.preset, progress=progress,
-                                 enhance_strength=options.enhance_strength if options.enhance
-                                 else 0.0)
+        from meshformer_core.fit import config, engine
+        return engine.fit_geometry(views, config.preset(options.preset), progress=progress,
+                                   enhance_strength=options.enhance_strength if options.enhance
+                                   else 0.0)
     if not options.weights:
         raise InputError(f"engine '{options.engine}' needs trained weights",
                          "pass --weights CHECKPOINT (made by `meshformer train`), or use --engine fit")
@@ -91,29 +112,52 @@ def _geometry(views, options: Options, progress) -> dict:
 def reconstruct(views, out_dir: str, options: Options, reporter) -> dict:
     """Reconstruct `views` (a views.ViewSet) into `out_dir`; returns the absolute paths written
     (glb, obj, mtl, albedo, normal, report). Nothing is left in `out_dir` on failure."""
-    from meshformer_core import bake, export, uv
+    from meshformer_core.formats import output
+    from meshformer_core.texture import bake, uv
 
     _check_writable(out_dir)
     clock = _StageClock()
     started = time.perf_counter()
     warnings = _view_warnings(views)
+    for warning in warnings:
+        reporter.warning(warning)
 
     geometry = _geometry(views, options, reporter.progress)
-    clock.add(geometry.get("timings", {}))
-    warnings += geometry.get("warnings", [])
+    clock.add(geometry.timings)
+    warnings += geometry.warnings
+
+    if geometry.views is not None:
+        views = geometry.views
+    source_normals = None
+    vertices, faces = geometry.vertices, geometry.faces
+    budget = options.target_faces or UV_FACE_LIMIT
+    if budget < len(faces):
+        from meshformer_core.geometry import decimate
+        clock.start("decimate")
+        reporter.progress("decimate", 0.0, f"{len(faces)} -> {budget} faces")
+        # The full surface's normals go into the normal map of the decimated one.
+        source_normals = decimate.SourceNormals(vertices, faces)
+        vertices, faces = decimate.decimate(vertices, faces, budget)
+        if len(faces) > BUDGET_SLACK * budget:
+            warnings.append(f"the face budget was not reached: {len(faces)} faces for "
+                            f"{budget} asked (further collapses would fold the surface)")
 
     clock.start("uv")
     reporter.progress("uv", 0.0, "unwrapping")
-    vertices, faces, uvs, _ = uv.unwrap(geometry["vertices"], geometry["faces"])
+    vertices, faces, uvs, _ = uv.unwrap(vertices, faces)
     mesh = Mesh(vertices, faces, uv=uvs)
 
     clock.start("bake")
     reporter.progress("bake", 0.0, "colour map")
-    mesh.albedo = geometry["bake_albedo"](mesh) if "bake_albedo" in geometry else \
+    mesh.albedo = geometry.bake_albedo(mesh) if geometry.bake_albedo else \
         bake.bake_albedo(mesh, views, size=options.texture_size)
     reporter.progress("bake", 0.5, "normal map")
-    mesh.normal_map = geometry["bake_normal_map"](mesh) if "bake_normal_map" in geometry else \
-        bake.bake_normal_map(mesh, views=views, size=options.texture_size)
+    if geometry.bake_normal_map:
+        mesh.normal_map = geometry.bake_normal_map(mesh)
+    else:
+        # A decimated mesh's texels no view sees take the full surface's normals, not its own.
+        mesh.normal_map = bake.bake_normal_map(mesh, views=views, size=options.texture_size,
+                                               normal_fn=source_normals)
 
     clock.start("export")
     reporter.progress("export", 0.0, "writing files")
@@ -121,14 +165,18 @@ def reconstruct(views, out_dir: str, options: Options, reporter) -> dict:
     report = {
         "settings": asdict(options),
         "input": {"frames": views.n, "width": views.w, "height": views.h,
-                  "fov_x_deg": float(np.degrees(views.fov_x))},
+                  "cameras": [{"model": c.model, "fov_x_deg": float(np.degrees(c.fov_x))}
+                              if c.fov_x is not None else
+                              {"model": c.model, "ortho_scale": c.ortho_scale}
+                              for c in views.cameras()]},
         "vertices": int(len(mesh.vertices)),
         "faces": int(len(mesh.faces)),
+        "faces_before_budget": int(len(geometry.faces)),
         "timings_s": {k: round(v, 3) for k, v in clock.seconds.items()},
         "warnings": warnings,
     }
     report["timings_s"]["total"] = round(time.perf_counter() - started, 3)
-    outputs = export.write_outputs(mesh, out_dir, report)
+    outputs = output.write_outputs(mesh, out_dir, report)
     reporter.progress("export", 1.0, "done")
     return outputs
 
@@ -136,12 +184,12 @@ def reconstruct(views, out_dir: str, options: Options, reporter) -> dict:
 def _subdivide_with_uv(mesh: Mesh, times: int) -> Mesh:
     """Midpoint subdivision that carries UVs along (enhance's --subdivide): the UVs ride as two
     extra coordinates, since a midpoint is a midpoint in every coordinate."""
-    from meshformer_core import enhance
+    from meshformer_core.geometry.meshops import subdivide_midpoint
 
     if times <= 0:
         return mesh
     carried = mesh.vertices if mesh.uv is None else np.hstack([mesh.vertices, mesh.uv])
-    carried, faces = enhance.subdivide(carried, mesh.faces, times)
+    carried, faces = subdivide_midpoint(carried, mesh.faces, times)
     return mesh.copy(vertices=carried[:, :3], faces=faces,
                      uv=None if mesh.uv is None else carried[:, 3:], vertex_normals=None,
                      vertex_colors=None)
@@ -150,9 +198,10 @@ def _subdivide_with_uv(mesh: Mesh, times: int) -> Mesh:
 def _welded_solve(mesh: Mesh, targets, weights, lam, iterations) -> np.ndarray:
     """The Nehab solve on the mesh with its UV-seam copies joined (solved apart, the copies would
     drift apart and tear the seams); returns (n, 3) positions for the unwelded vertices."""
-    from meshformer_core import bake, enhance
+    from meshformer_core import enhance
+    from meshformer_core.geometry.meshops import weld
 
-    welded = bake.weld(mesh.vertices)
+    welded = weld(mesh.vertices)
     count = int(welded.max()) + 1
     positions = np.zeros((count, 3))
     positions[welded] = mesh.vertices
@@ -169,7 +218,9 @@ def enhance_file(mesh_path: str, out_path: str, views_dir=None, normal_map=False
                  vertex_normals=False, lam=0.1, iterations=3, subdivide=0, reporter=None) -> dict:
     """`meshformer enhance`: the Nehab solve on a mesh file with target normals from a view set,
     the mesh's own normal map, or its stored vertex normals; materials and UVs survive."""
-    from meshformer_core import bake, enhance, mesh_io
+    from meshformer_core import enhance
+    from meshformer_core.formats import mesh_io
+    from meshformer_core.texture import bake
 
     if not 0.0 < lam < 1.0:
         raise InputError(f"--lam must be between 0 and 1 (got {lam})",
@@ -193,7 +244,7 @@ def enhance_file(mesh_path: str, out_path: str, views_dir=None, normal_map=False
     mesh = _subdivide_with_uv(mesh, subdivide)
     weights = None
     if views_dir:
-        from meshformer_core import views as views_io
+        from meshformer_core.formats import viewset as views_io
         targets, weights = enhance.gather_target_normals(mesh.vertices, mesh.faces,
                                                          views_io.load_view_set(views_dir))
     elif normal_map:

@@ -1,16 +1,16 @@
 """A turntable contact sheet of a mesh, to see a result at a glance without Blender."""
 
 import math
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 from PIL import Image
 
-from . import layout
-from .mesh import Mesh
-from .render import render_mesh
+from meshformer_core.formats import atomic
+from meshformer_core.geometry.mesh import Mesh
+from meshformer_core.geometry.cameras import Camera
+from meshformer_core.render import render_mesh
+from meshformer_core.shared import layout
 
 ELEVATION_DEG = 20.0
 AMBIENT = 0.25  # share of the base colour lit whatever the normal, so no side goes black
@@ -33,7 +33,8 @@ def shaded_view(mesh: Mesh, c2w: np.ndarray, size: int) -> np.ndarray:
     """(size, size, 3) float32 [0, 1]: base colour times a headlight Lambert term
     (AMBIENT + (1 - AMBIENT) |n . towards camera|; |.| so that inside-out faces read too),
     anti-aliased, on a white background."""
-    out = render_mesh(mesh, c2w, math.radians(layout.FOV_DEG), size, size, supersample=2)
+    camera = Camera(c2w, size, size, fov_x=math.radians(layout.FOV_DEG))
+    out = render_mesh(mesh, camera, supersample=2)
     lambert = np.abs(out["normal"] @ c2w[:3, 2])[..., None]
     lit = out["rgb"] * (AMBIENT + (1.0 - AMBIENT) * lambert)
     alpha = out["alpha"][..., None]
@@ -55,17 +56,10 @@ def contact_sheet(images: list) -> np.ndarray:
 
 def preview(mesh: Mesh, path, views=8, size=256) -> Path:
     """Write a turntable contact sheet PNG of `views` shaded size x size views of `mesh` to
-    `path` (via a temporary file renamed into place) and return the path."""
+    `path` (atomic.replaced_file: a complete file or none) and return the path."""
     path = Path(path)
     images = [shaded_view(mesh, c2w, size) for c2w in turntable_cameras(mesh, views)]
     pixels = np.round(np.clip(contact_sheet(images), 0, 1) * 255).astype(np.uint8)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".png", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            Image.fromarray(pixels, "RGB").save(f, format="PNG")
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic.replaced_file(path) as staged:
+        Image.fromarray(pixels, "RGB").save(staged, format="PNG")
     return path

@@ -1,258 +1,20 @@
-"""A z-buffer rasteriser in numpy (no Blender), and the renders built on it.
+"""The core's own renderer: unlit base colour, world normals, mask and depth of a mesh through
+the rasteriser (geometry/raster.py), and view sets rendered from it (tests, data, benchmarks).
 
-Conventions are those of `cameras`: camera-to-world (4, 4) matrices, camera looking down -Z,
-pixel (i, j) sampled at its centre (j + 0.5, i + 0.5), depth = -Z camera.
-
-The rasteriser is exact at pixel centres: every row of every triangle's screen bounding box
-becomes a scanline span of the columns the triangle may cover, the spans' pixels are enumerated
-in chunks of bounded size (one huge triangle is as safe as many small ones), each candidate pixel
-is tested against the triangle's edge functions and the nearest candidate per pixel wins through
-one scatter-min over a packed int64 key (float32 depth bits above, face index below).
-Barycentrics are then recomputed for the winners only, perspective-correct. Triangles with a
-vertex closer than `NEAR` to the camera plane (behind the camera or grazing it) are dropped rather
-than clipped: the cameras of a view set sit outside the object.
+Conventions are those of geometry/cameras.py: camera-to-world (4, 4) matrices, camera looking down
+-Z, pixel (i, j) sampled at its centre (j + 0.5, i + 0.5), depth = -Z camera; PERSPECTIVE and
+ORTHOGRAPHIC cameras alike.
 """
-
-from dataclasses import dataclass
 
 import numpy as np
 
-from .cameras import focal_length, world_to_camera
-from .mesh import Mesh, face_normals
-from .views import ViewSet
+from meshformer_core.formats.viewset import ViewSet
+from meshformer_core.geometry.cameras import Camera
+from meshformer_core.geometry.mesh import Mesh, face_normals
+from meshformer_core.geometry.raster import Raster, interpolate, rasterize
+from meshformer_core.geometry.sampling import sample_texture, unit
 
-NEAR = 1e-4  # metres: nearer vertices drop their triangle
-CHUNK = 1 << 21  # candidate pixels per batch: bounds memory to ~200 MB whatever the triangles
-SMALL_BOX = 16  # bounding boxes of at most this many pixels are tested whole, larger ones by spans
-# Pixel centres exactly on a shared edge must not fall through both triangles through round-off:
-# edges are widened by this (barycentric units); the z-buffer then picks one of the two.
-EDGE_EPS = 1e-9
 GREY = 0.7  # base colour of a mesh with neither texture nor vertex colours
-_NO_KEY = np.iinfo(np.int64).max
-
-
-@dataclass
-class Raster:
-    """Per-pixel visibility of one render.
-
-    face_id (h, w) int64, -1 = background; bary (h, w, 3) float32 perspective-correct
-    barycentrics of the face's vertices (zeros on background); depth (h, w) float32 = -Z camera
-    (inf on background).
-    """
-
-    face_id: np.ndarray
-    bary: np.ndarray
-    depth: np.ndarray
-
-
-def _screen_triangles(vertices, faces, c2w, fov_x, w, h):
-    """Project the faces to the screen.
-
-    Returns keep (m',) int64 indices of the faces that survive (in front of NEAR, non-degenerate
-    on screen) and their corners' screen x (3, m'), y (3, m') and inverse depth (3, m') float64.
-    Corners come first and faces last throughout the rasteriser: numpy is slow on a short
-    trailing axis, fast on long contiguous rows.
-    """
-    cam = world_to_camera(vertices, c2w)
-    depth = -cam[:, 2]
-    f = focal_length(fov_x, w)
-    corners = np.asarray(faces).T  # (3, m)
-    front = depth > NEAR
-    keep = np.flatnonzero(front[corners[0]] & front[corners[1]] & front[corners[2]])
-    corners = corners[:, keep]
-    with np.errstate(divide="ignore", invalid="ignore"):  # vertices behind the camera
-        inv_depth = 1.0 / depth
-        x = (w / 2.0 + f * cam[:, 0] * inv_depth)[corners]
-        y = (h / 2.0 - f * cam[:, 1] * inv_depth)[corners]
-    area = (x[1] - x[0]) * (y[2] - y[0]) - (y[1] - y[0]) * (x[2] - x[0])
-    good = np.flatnonzero(np.abs(area) > 1e-12)
-    return keep[good], x[:, good], y[:, good], inv_depth[corners[:, good]]
-
-
-def _pixel_boxes(x, y, w, h):
-    """Inclusive pixel index ranges lo, hi (2, m) int64 (columns, rows) of the pixel centres that
-    the triangles' bounding boxes contain (empty ranges have hi < lo); x, y (3, m) corners."""
-    low = [np.minimum(np.minimum(c[0], c[1]), c[2]) for c in (x, y)]
-    high = [np.maximum(np.maximum(c[0], c[1]), c[2]) for c in (x, y)]
-    lo, hi = np.ceil(np.stack(low) - 0.5), np.floor(np.stack(high) - 0.5)
-    lo = np.maximum(lo, 0).astype(np.int64)
-    hi = np.minimum(hi, [[w - 1], [h - 1]]).astype(np.int64)
-    return lo, hi
-
-
-def _planes(x, y, inv_z):
-    """Affine maps from pixel coordinates to screen-space barycentrics and inverse depth.
-
-    x, y, inv_z (3, m) corners -> planes (4, 3, m) float64 with q_k = planes[k, 0] x +
-    planes[k, 1] y + planes[k, 2]: for k < 3 the edge function of the edge opposite vertex k over
-    twice the area (b sums to 1, b_k = 1 at vertex k); q_3 = sum_k b_k inv_z_k, the inverse
-    depth, affine on the screen under perspective.
-    """
-    xi, yi = x[[1, 2, 0]], y[[1, 2, 0]]  # the two other vertices of k: i and j
-    ex, ey = x[[2, 0, 1]] - xi, y[[2, 0, 1]] - yi
-    area2 = ex[0] * (y[0] - yi[0]) - ey[0] * (x[0] - xi[0])
-    # b_k = (e_x (y - y_i) - e_y (x - x_i)) / area2
-    edges = np.stack([-ey, ex, ey * xi - ex * yi], axis=1) / area2  # (3, 3, m)
-    depth = np.einsum("kim,km->im", edges, inv_z)
-    return np.concatenate([edges, depth[None]], axis=0)
-
-
-def _ragged(counts):
-    """Enumerate runs of the given lengths (n,) int64: owner (c,) the run of each element and
-    offset (c,) its place within the run, c = counts.sum()."""
-    owner = np.repeat(np.arange(len(counts)), counts)
-    return owner, np.arange(len(owner)) - np.repeat(np.cumsum(counts) - counts, counts)
-
-
-def _box_pixels(faces, lo, hi):
-    """Every pixel of the given triangles' bounding boxes: faces (f,) int64 indices into lo/hi
-    -> face (c,), row (c,), col (c,) int64."""
-    width = hi[0, faces] - lo[0, faces] + 1
-    owner, local = _ragged(width * (hi[1, faces] - lo[1, faces] + 1))
-    face, width = faces[owner], width[owner]
-    return face, lo[1, face] + local // width, lo[0, face] + local % width
-
-
-def _spans(faces, lo, hi, planes):
-    """Scanline spans of the given triangles: for every pixel row of their bounding boxes, the
-    columns whose centres may lie inside the triangle.
-
-    Each barycentric is affine in x along a row, b_k = A_k x + D_k, so the span is where all
-    three are >= 0. Returns face (s,) int64, row (s,) int64, first column (s,) int64 and count
-    (s,) int64 (> 0); the column range is widened by up to one pixel on each side so that
-    round-off never loses a pixel (the exact test comes later).
-    """
-    owner, local = _ragged(hi[1, faces] - lo[1, faces] + 1)
-    face = faces[owner]
-    row = lo[1, face] + local
-    a = planes[:3, 0, face].T
-    d = (planes[:3, 1, face] * (row + 0.5) + planes[:3, 2, face]).T
-    with np.errstate(divide="ignore", invalid="ignore"):
-        bound = -d / a
-    left = np.where(a > 0, bound, -np.inf)
-    left = np.maximum(np.maximum(left[:, 0], left[:, 1]), left[:, 2])
-    right = np.where(a < 0, bound, np.inf)
-    right = np.where((a == 0) & (d < -EDGE_EPS), -np.inf, right)  # an edge parallel to the row
-    right = np.minimum(np.minimum(right[:, 0], right[:, 1]), right[:, 2])
-    c0 = np.clip(np.floor(left - 0.5), lo[0, face], hi[0, face] + 1).astype(np.int64)
-    c1 = np.clip(np.ceil(right - 0.5), lo[0, face] - 1, hi[0, face]).astype(np.int64)
-    count = c1 - c0 + 1
-    ok = count > 0
-    return face[ok], row[ok], c0[ok], count[ok]
-
-
-def _batches(sizes):
-    """Split items of the given sizes (n,) into consecutive ranges [start, stop) of at most ~CHUNK
-    in total (a single item may exceed it)."""
-    if not len(sizes):
-        return []
-    ends = np.cumsum(sizes)
-    cuts = np.searchsorted(ends, np.arange(CHUNK, int(ends[-1]), CHUNK), side="right")
-    bounds = np.unique(np.concatenate([[0], cuts, [len(sizes)]]))
-    return zip(bounds[:-1], bounds[1:])
-
-
-def _candidates(lo, hi, planes):
-    """Candidate pixels of all triangles, in chunks of bounded size (one huge triangle is as
-    safe as many small ones): yields face (c,), row (c,), col (c,) int64.
-
-    A triangle whose bounding box holds at most SMALL_BOX pixels offers them all (at a pixel or
-    two per triangle, the typical case, finding its exact spans costs more than testing the few
-    extra pixels); larger ones offer their scanline spans."""
-    area = (hi[0] - lo[0] + 1) * (hi[1] - lo[1] + 1)
-    small = np.flatnonzero(area <= SMALL_BOX)
-    for a, b in _batches(area[small]):
-        yield _box_pixels(small[a:b], lo, hi)
-    face, row, c0, count = _spans(np.flatnonzero(area > SMALL_BOX), lo, hi, planes)
-    for a, b in _batches(count):
-        span, local = _ragged(count[a:b])
-        span += a
-        yield face[span], row[span], c0[span] + local
-
-
-def _depth_keys(face, row, col, planes, w):
-    """Candidate pixels -> flat pixel index (c,) int64 and packed z-buffer key (c,) int64:
-    float32 depth bits << 32 | face for pixel centres inside their triangle (edges included),
-    _NO_KEY outside (positive float32 bit patterns order like the floats)."""
-    x, y = col + 0.5, row + 0.5
-    value = [(p[0][face] * x + p[1][face] * y + p[2][face]) for p in planes]
-    inside = (value[0] >= -EDGE_EPS) & (value[1] >= -EDGE_EPS) & (value[2] >= -EDGE_EPS)
-    with np.errstate(divide="ignore", invalid="ignore"):  # outside candidates may divide by 0
-        depth = 1.0 / value[3]
-    bits = depth.astype(np.float32).view(np.int32).astype(np.int64)
-    key = np.where(inside, (bits << 32) | face, _NO_KEY)
-    return row * w + col, key
-
-
-def rasterize(vertices, faces, c2w, fov_x, w, h) -> Raster:
-    """Rasterise a triangle mesh seen by one camera.
-
-    vertices (n, 3) float64 world, faces (m, 3) int64, c2w (4, 4), fov_x radians, image w x h.
-    Both sides of every triangle are drawn; ties in depth go to the lower face index.
-    """
-    vertices = np.asarray(vertices, dtype=np.float64)
-    faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
-    keep, x, y, inv_z = _screen_triangles(vertices, faces, c2w, fov_x, w, h)
-    lo, hi = _pixel_boxes(x, y, w, h)
-    visible = np.flatnonzero((hi[0] >= lo[0]) & (hi[1] >= lo[1]))
-    keep, inv_z, lo, hi = keep[visible], inv_z[:, visible], lo[:, visible], hi[:, visible]
-    planes = _planes(x[:, visible], y[:, visible], inv_z)
-    zbuf = np.full(h * w, _NO_KEY, dtype=np.int64)
-    for face, row, col in _candidates(lo, hi, planes):
-        pixel, key = _depth_keys(face, row, col, planes, w)
-        np.minimum.at(zbuf, pixel, key)
-    return _resolve(zbuf.reshape(h, w), keep, planes, inv_z)
-
-
-def _resolve(zbuf, keep, planes, inv_z) -> Raster:
-    """Turn the packed z-buffer (h, w) int64 into a Raster, recomputing the winners'
-    perspective-correct barycentrics."""
-    h, w = zbuf.shape
-    hit = zbuf != _NO_KEY
-    local = (zbuf[hit] & 0xFFFFFFFF).astype(np.int64)
-    rows, cols = np.nonzero(hit)
-    p = np.stack([cols + 0.5, rows + 0.5, np.ones(len(rows))], axis=1)
-    b = np.einsum("kic,ci->ck", planes[:3, :, local], p) * inv_z[:, local].T
-    depth_hit = 1.0 / (b[:, 0] + b[:, 1] + b[:, 2])
-    face_id = np.full((h, w), -1, dtype=np.int64)
-    face_id[hit] = keep[local]
-    bary = np.zeros((h, w, 3), dtype=np.float32)
-    bary[hit] = b * depth_hit[:, None]
-    depth = np.full((h, w), np.inf, dtype=np.float32)
-    depth[hit] = depth_hit
-    return Raster(face_id, bary, depth)
-
-
-def interpolate(raster: Raster, faces, attr) -> np.ndarray:
-    """Interpolate per-vertex attributes attr (n, k) over the raster -> (h, w, k) float32,
-    zeros on background."""
-    attr = np.asarray(attr)
-    h, w = raster.face_id.shape
-    out = np.zeros((h, w, attr.shape[1]), dtype=np.float32)
-    hit = raster.face_id >= 0
-    corners = attr[np.asarray(faces)[raster.face_id[hit]]]  # (c, 3, k)
-    out[hit] = np.einsum("ck,ckd->cd", raster.bary[hit], corners)
-    return out
-
-
-def sample_texture(texture, uv) -> np.ndarray:
-    """Bilinear lookup of texture (H, W, c) uint8 at uv (..., 2) -> (..., c) float32 [0, 1].
-
-    v is up (row 0 of the texture is v = 1), texel centres at half-integers, coordinates wrap
-    (glTF's default REPEAT).
-    """
-    tex = np.asarray(texture, dtype=np.float32) / 255.0
-    tex = tex.reshape(tex.shape[0], tex.shape[1], -1)
-    th, tw = tex.shape[:2]
-    x = np.asarray(uv[..., 0], dtype=np.float64) * tw - 0.5
-    y = (1.0 - np.asarray(uv[..., 1], dtype=np.float64)) * th - 0.5
-    x0, y0 = np.floor(x), np.floor(y)
-    fx, fy = (x - x0)[..., None], (y - y0)[..., None]
-    c0, r0 = x0.astype(np.int64) % tw, y0.astype(np.int64) % th
-    c1, r1 = (c0 + 1) % tw, (r0 + 1) % th
-    top = tex[r0, c0] * (1 - fx) + tex[r0, c1] * fx
-    bottom = tex[r1, c0] * (1 - fx) + tex[r1, c1] * fx
-    return (top * (1 - fy) + bottom * fy).astype(np.float32)
 
 
 def _base_colour(mesh: Mesh, raster: Raster) -> np.ndarray:
@@ -278,13 +40,7 @@ def _world_normals(mesh: Mesh, raster: Raster) -> np.ndarray:
     else:
         n = np.zeros(hit.shape + (3,), dtype=np.float32)
         n[hit] = face_normals(mesh.vertices, mesh.faces)[raster.face_id[hit]]
-    return _unit(n)
-
-
-def _unit(n: np.ndarray) -> np.ndarray:
-    """Normalise (..., 3) vectors, leaving zero vectors zero."""
-    length = np.linalg.norm(n, axis=-1, keepdims=True)
-    return (n / np.maximum(length, 1e-12)).astype(np.float32)
+    return unit(n).astype(np.float32)
 
 
 def _blocks(image: np.ndarray, k: int, reduce) -> np.ndarray:
@@ -304,8 +60,8 @@ def _box(image: np.ndarray, k: int) -> np.ndarray:
     return _blocks(image, k, np.add) / (k * k) if k > 1 else image
 
 
-def render_mesh(mesh: Mesh, c2w, fov_x, w, h, supersample=1) -> dict:
-    """Render a mesh's unlit base colour, world normals, mask and depth.
+def render_mesh(mesh: Mesh, camera: Camera, supersample=1) -> dict:
+    """Render a mesh's unlit base colour, world normals, mask and depth in a camera's w x h image.
 
     Returns rgb (h, w, 3) float32 [0, 1] (not premultiplied: the mean colour of the covered
     subsamples, zeros where nothing is covered), alpha (h, w) float32 coverage, mask (h, w) bool
@@ -314,26 +70,27 @@ def render_mesh(mesh: Mesh, c2w, fov_x, w, h, supersample=1) -> dict:
     box-filters them (anti-aliasing); composite with rgb * alpha + background * (1 - alpha).
     """
     k = int(supersample)
-    raster = rasterize(mesh.vertices, mesh.faces, c2w, fov_x, k * w, k * h)
+    fine = Camera(camera.c2w, k * camera.w, k * camera.h, camera.fov_x, camera.ortho_scale)
+    raster = rasterize(mesh.vertices, mesh.faces, fine)
     hit = (raster.face_id >= 0).astype(np.float32)
     alpha = _box(hit, k)
     covered = np.maximum(alpha, 1e-12)[..., None]
     rgb = _box(_base_colour(mesh, raster), k) / covered
-    normal = _unit(_box(_world_normals(mesh, raster), k))
+    normal = unit(_box(_world_normals(mesh, raster), k)).astype(np.float32)
     depth = _blocks(raster.depth, k, np.minimum)
     return {"rgb": rgb.astype(np.float32), "alpha": alpha.astype(np.float32),
             "mask": alpha >= 0.5, "normal": normal, "depth": depth}
 
 
-def render_view_set(mesh: Mesh, cameras, fov_x, w, h):
-    """Render a ViewSet of the mesh from cameras (k, 4, 4) c2w, one sample per pixel (the mask
-    is exactly the pixel centres the surface covers). rgb is the base colour on the object and
-    white elsewhere; normals are world unit on the object, zeros elsewhere; has_normal True."""
-    cameras = np.asarray(cameras, dtype=np.float64).reshape(-1, 4, 4)
-    renders = [render_mesh(mesh, c2w, fov_x, w, h) for c2w in cameras]
+def render_view_set(mesh: Mesh, cameras) -> ViewSet:
+    """Render a ViewSet of the mesh seen by cameras (list of Camera, one image size, any models),
+    one sample per pixel (the mask is exactly the pixel centres the surface covers). rgb is the
+    base colour on the object and white elsewhere; normals are world unit on the object, zeros
+    elsewhere; has_normal True."""
+    renders = [render_mesh(mesh, camera) for camera in cameras]
     mask = np.stack([r["mask"] for r in renders])
     rgb = np.stack([np.where(r["mask"][..., None], r["rgb"], 1.0) for r in renders])
     normal = np.stack([r["normal"] * r["mask"][..., None] for r in renders])
-    return ViewSet(rgb.astype(np.float32), mask, normal.astype(np.float32),
-                   np.ones(len(cameras), dtype=bool), cameras, float(fov_x),
-                   [f"view_{i:02d}" for i in range(len(cameras))])
+    return ViewSet.from_cameras(rgb.astype(np.float32), mask, normal.astype(np.float32),
+                                np.ones(len(cameras), dtype=bool), cameras,
+                                [f"view_{i:02d}" for i in range(len(cameras))])

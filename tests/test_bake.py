@@ -6,10 +6,13 @@ import pytest
 import trimesh
 from scipy.spatial import cKDTree
 
-from meshformer_core import bake, layout, render
-from meshformer_core.mesh import Mesh, vertex_normals
-from meshformer_core.uv import unwrap
-from meshformer_core.views import ViewSet
+from meshformer_core import render
+from meshformer_core.formats.viewset import ViewSet
+from meshformer_core.geometry.cameras import rig
+from meshformer_core.geometry.mesh import Mesh, vertex_normals
+from meshformer_core.shared import layout
+from meshformer_core.texture import bake
+from meshformer_core.texture.uv import unwrap
 
 FOV = np.radians(layout.FOV_DEG)
 CAMERAS = np.array(layout.standard_cameras())
@@ -83,8 +86,8 @@ def test_albedo_bake_of_a_textured_cube_reproduces_the_texture():
     truth = Mesh(vertices, faces, uv=uv)
     surface = bake.texels(truth, 256)
     encoded = np.round(_colour_field(surface.points) * 255).astype(np.uint8)
-    truth.albedo = bake._fill_outside(encoded, surface.rows, surface.cols, 256)
-    views = render.render_view_set(truth, CAMERAS, FOV, VIEW_SIZE, VIEW_SIZE)
+    truth.albedo = bake.fill_outside(encoded, surface.rows, surface.cols, 256)
+    views = render.render_view_set(truth, rig(CAMERAS, VIEW_SIZE, VIEW_SIZE, fov_x=FOV))
     # A different atlas: the cube subdivided and unwrapped again.
     finer = box.subdivide()
     vertices, faces, uv, _ = unwrap(finer.vertices, finer.faces)
@@ -104,8 +107,8 @@ def test_albedo_has_no_holes_where_no_view_looks():
     vertices, faces, uv, _ = unwrap(sphere.vertices * 0.4, sphere.faces)
     colours = np.tile([0.8, 0.3, 0.1], (len(vertices), 1)).astype(np.float32)
     views = render.render_view_set(Mesh(vertices, faces, vertex_colors=colours),
-                                   np.array(layout.orbit_cameras([0, 120, 240], [60, 60, 60])),
-                                   FOV, 96, 96)
+                                   rig(layout.orbit_cameras([0, 120, 240], [60, 60, 60]), 96, 96,
+                                       fov_x=FOV))
     albedo = bake.bake_albedo(Mesh(vertices, faces, uv=uv), views, size=128)
     np.testing.assert_allclose(albedo.reshape(-1, 3) / 255.0,
                                np.tile([0.8, 0.3, 0.1], (128 * 128, 1)), atol=2 / 255)
@@ -113,8 +116,8 @@ def test_albedo_has_no_holes_where_no_view_looks():
 
 def test_normal_map_from_views_carries_the_bumps_onto_the_smooth_sphere():
     directions, faces, bumpy, bumpy_normals = _bumpy_sphere()
-    views = render.render_view_set(Mesh(bumpy, faces, vertex_normals=bumpy_normals), CAMERAS,
-                                   FOV, VIEW_SIZE, VIEW_SIZE)
+    views = render.render_view_set(Mesh(bumpy, faces, vertex_normals=bumpy_normals),
+                                   rig(CAMERAS, VIEW_SIZE, VIEW_SIZE, fov_x=FOV))
     vertices, new_faces, uv, source = unwrap(0.4 * directions, faces)
     smooth = Mesh(vertices, new_faces, uv=uv)
     smooth.normal_map = bake.bake_normal_map(smooth, views, size=256)

@@ -10,11 +10,17 @@ import sys
 
 import numpy as np
 import pytest
+import scipy
 from PIL import Image
 
-from meshformer_core import cli, layout, mesh_io, metrics, render, views as views_io
+from meshformer_core import cli, metrics, render
 from meshformer_core.demo import striped_torus
-from meshformer_core.mesh import Mesh, vertex_normals
+from meshformer_core.formats import mesh_io
+from meshformer_core.formats import viewset as views_io
+from meshformer_core.geometry.cameras import standard_rig
+from meshformer_core.geometry.mesh import Mesh, vertex_normals
+
+from formats_util import write_huge_png16
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 PSNR_FLOOR = 27.0  # issue 2's colour target; measured 31.4 dB on this torus
@@ -29,8 +35,7 @@ def torus():
 @pytest.fixture(scope="module")
 def torus_views(tmp_path_factory, torus):
     folder = tmp_path_factory.mktemp("views") / "torus"
-    views = render.render_view_set(torus, np.array(layout.standard_cameras()),
-                                   np.radians(layout.FOV_DEG), RES, RES)
+    views = render.render_view_set(torus, standard_rig(RES))
     views_io.write_view_set(views, str(folder))
     return folder
 
@@ -75,6 +80,39 @@ def test_reconstruction_lands_in_place_with_its_texture(reconstructed, torus):
     assert np.allclose(np.sort(obj.vertices, axis=0), np.sort(mesh.vertices, axis=0), atol=1e-5)
 
 
+def test_a_face_budget_decimates_and_the_normal_map_keeps_the_detail(tmp_path, torus_views,
+                                                                      reconstructed, torus,
+                                                                      capsys):
+    out = tmp_path / "out"
+    code, stdout, stderr = _run(["reconstruct", str(torus_views), "-o", str(out), "--preset",
+                                 "fast", "--texture-size", "256", "--target-faces", "6000",
+                                 "--progress", "jsonl"], capsys)
+    assert code == 0, stderr[-2000:]
+    events = [json.loads(line) for line in stdout.splitlines()]
+    assert "decimate" in {e["stage"] for e in events if e["event"] == "progress"}
+    report = json.loads((out / "report.json").read_text())
+    assert report["settings"]["target_faces"] == 6000 and 5900 <= report["faces"] <= 6000
+    assert report["warnings"] == []
+    assert report["faces_before_budget"] > 3 * report["faces"] and \
+        report["timings_s"]["decimate"] >= 0
+    mesh = mesh_io.load_mesh(str(out / "mesh.glb"))
+    assert len(mesh.faces) == report["faces"]
+    full = mesh_io.load_mesh(str(reconstructed[0] / "mesh.glb"))
+    scores = metrics.evaluate(mesh, torus, samples=20_000)
+    full_scores = metrics.evaluate(full, torus, samples=20_000)
+    assert scores["fscore"] > full_scores["fscore"] - 0.01, (scores, full_scores)
+    # The map, baked from the full surface's normals, shades no worse than the decimated mesh's
+    # own normals (measured 26.4 against 26.5 dB at 6000 of 20000 faces on this torus).
+    assert scores["normal_psnr_map"] > scores["normal_psnr_geometry"] - 0.5, scores
+
+
+def test_a_face_budget_too_small_is_bad_input(tmp_path, torus_views, capsys):
+    with pytest.raises(SystemExit) as exit_info:  # argparse: one usage message, exit 2
+        cli.main(["reconstruct", str(torus_views), "-o", str(tmp_path / "out"),
+                  "--target-faces", "12"])
+    assert exit_info.value.code == 2 and "--target-faces" in capsys.readouterr().err
+
+
 def _run(argv, capsys):
     code = cli.main(argv)
     captured = capsys.readouterr()
@@ -108,12 +146,17 @@ def _corrupt(folder, how):
         Image.fromarray(rgba).save(folder / frame["normal_path"])
     elif how == "corrupt PNG":
         (folder / frame["file_path"]).write_bytes(b"\x89PNG\r\n\x1a\nnot really")
+    elif how == "path outside the folder":  # an image that exists, but outside the view set
+        frame["file_path"] = os.path.relpath(os.path.join(ROOT, "README.md"), folder)
+    elif how == "huge image header":
+        write_huge_png16(folder / frame["file_path"])
     (folder / "transforms.json").write_text(json.dumps(meta))
     return frame
 
 
 BAD_INPUTS = ("missing image", "different sizes", "NaN matrix", "singular matrix", "empty mask",
-              "object outside every view", "normals not unit", "corrupt PNG")
+              "object outside every view", "normals not unit", "corrupt PNG",
+              "path outside the folder", "huge image header")
 
 
 @pytest.mark.parametrize("how", BAD_INPUTS)
@@ -129,6 +172,29 @@ def test_bad_views_give_one_message_exit_2_and_no_output(tmp_path, torus_views, 
     assert error["event"] == "error" and error["message"] and error["hint"]
     assert "Traceback" not in stderr and stderr.count("error:") == 1
     assert not out.exists() and os.listdir(tmp_path) == ["views"]  # no partial or temp output
+
+
+def test_a_path_outside_the_view_set_names_the_frame_and_the_path(tmp_path, torus_views, capsys):
+    folder = tmp_path / "views"
+    shutil.copytree(torus_views, folder)
+    frame = _corrupt(folder, "path outside the folder")
+    code, _, stderr = _run(["reconstruct", str(folder), "-o", str(tmp_path / "o")], capsys)
+    assert code == 2 and "frame 2" in stderr and frame["file_path"] in stderr
+    assert "outside the view-set folder" in stderr and "Traceback" not in stderr
+
+
+def test_one_view_reconstructs_with_a_warning(tmp_path, torus_views, capsys):
+    folder = tmp_path / "views"
+    shutil.copytree(torus_views, folder)
+    meta = json.loads((folder / "transforms.json").read_text())
+    meta["frames"] = meta["frames"][:1]
+    (folder / "transforms.json").write_text(json.dumps(meta))
+    code, _, stderr = _run(["reconstruct", str(folder), "-o", str(tmp_path / "o"), "--preset",
+                            "fast", "--texture-size", "128"], capsys)
+    assert code == 0, stderr
+    warnings = json.loads((tmp_path / "o" / "report.json").read_text())["warnings"]
+    assert any("back" in w and "guess" in w for w in warnings)
+    assert f"warning: {warnings[0]}" in stderr
 
 
 def test_messages_name_the_file(tmp_path, torus_views, capsys):
@@ -231,9 +297,28 @@ def test_render_preview_evaluate(tmp_path, torus, capsys):
 def test_doctor_reports_the_environment(capsys):
     code, stdout, _ = _run(["doctor", "--json"], capsys)
     report = json.loads(stdout)
-    assert code == 0 and report["ok"] and report["required"]["torch"].startswith("2.13")
+    assert code == 0 and report["ok"] and report["network_ok"]
+    assert report["network"]["torch"].startswith("2.13") and "torch" not in report["required"]
+    assert report["origins"]["scipy"] == os.path.dirname(os.path.dirname(scipy.__file__))
     code, stdout, _ = _run(["doctor", "--json", "--weights", "/no/such/model.pt"], capsys)
     assert code == 1 and json.loads(stdout)["weights"]["exists"] is False
+
+
+@pytest.mark.parametrize("argv", [["train"], ["model-info"], ["data", "procedural", "OUT", "--count", "1"]])
+def test_config_and_model_are_one_flag(argv):
+    parser = cli.build_parser()
+    assert parser.parse_args(argv + ["--config", "tiny"]).model == "tiny"
+    assert parser.parse_args(argv + ["--model", "tiny"]).model == "tiny"
+
+
+def test_doctor_never_loads_bpy_mathutils_or_torch():
+    probe = ("import json, sys\nfrom meshformer_core import cli\ncode = cli.main(['doctor'])\n"
+             "print(json.dumps([code, sorted({'bpy', 'mathutils', 'torch'} & set(sys.modules))]))")
+    done = subprocess.run([sys.executable, "-c", probe], cwd=ROOT, capture_output=True, text=True,
+                          timeout=600)
+    code, loaded = json.loads(done.stdout.splitlines()[-1])
+    assert code == 0 and loaded == [], done.stderr[-2000:]
+    assert "torch threads" in done.stdout and "bpy" in done.stdout  # still reported
 
 
 def test_weights_that_are_not_a_checkpoint(tmp_path, torus_views, capsys):

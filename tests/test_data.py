@@ -6,12 +6,17 @@ import pytest
 import torch
 import trimesh
 
-from meshformer_core.data.build import SampleOptions, build_from_meshes, build_procedural, parse_shard
+from meshformer_core.data.build import (
+    SampleOptions,
+    build_from_meshes,
+    build_procedural,
+    parse_shard,
+)
 from meshformer_core.data.dataset import SampleDataset, collate
 from meshformer_core.data.sdf import lattice_points, mesh_sdf, occupancy_from_sdf
 from meshformer_core.data.shapes import Primitive, Shape, random_rotation, random_shape, shape_mesh
-from meshformer_core.errors import InputError
-from meshformer_core.mesh import Mesh
+from meshformer_core.geometry.mesh import Mesh
+from meshformer_core.shared.errors import InputError
 
 OPTIONS = SampleOptions(image_size=32, sdf_res=16, occupancy_res=16, shape_resolution=40)
 

@@ -1,36 +1,22 @@
 import numpy as np
 import pytest
 
-from meshformer_core import layout
-from meshformer_core.enhance import (combine_positions_normals, gather_target_normals,
-                                     sample_image, subdivide, unique_edges)
-from meshformer_core.mesh import Mesh, vertex_normals
+from shape_helpers import OCTAHEDRON_F, OCTAHEDRON_V
+
+from meshformer_core.enhance import combine_positions_normals, gather_target_normals
+from meshformer_core.geometry.cameras import rig, standard_rig
+from meshformer_core.geometry.mesh import Mesh, vertex_normals
+from meshformer_core.geometry.meshops import subdivide_midpoint
 from meshformer_core.render import render_view_set
-
-OCTAHEDRON_V = np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]], float)
-OCTAHEDRON_F = np.array([[0, 2, 4], [2, 1, 4], [1, 3, 4], [3, 0, 4],
-                         [2, 0, 5], [1, 2, 5], [3, 1, 5], [0, 3, 5]])
-
+from meshformer_core.shared import layout
 
 def sphere(times=4, radius=0.4, center=(0.0, 0.0, 0.0)):
-    v, f = subdivide(OCTAHEDRON_V, OCTAHEDRON_F, times)
+    v, f = subdivide_midpoint(OCTAHEDRON_V, OCTAHEDRON_F, times)
     return radius * v / np.linalg.norm(v, axis=1, keepdims=True) + center, f
 
 
 def angles_deg(a, b):
     return np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", a, b), -1, 1)))
-
-
-def test_subdivide_counts_positions_and_orientation():
-    v, f = subdivide(OCTAHEDRON_V, OCTAHEDRON_F, 2)
-    assert len(f) == 16 * 8
-    # V - E + F stays 2 and the original vertices keep their places.
-    assert len(v) - len(unique_edges(f)) + len(f) == 2
-    assert np.array_equal(v[:6], OCTAHEDRON_V)
-    # Midpoints stay on the flat faces: volume unchanged (4/3 for the unit octahedron), outward.
-    tri = v[f]
-    volume = np.einsum("ij,ij->i", tri[:, 0], np.cross(tri[:, 1], tri[:, 2])).sum() / 6
-    assert volume == pytest.approx(4 / 3)
 
 
 def test_enhancement_removes_noise_towards_target_normals():
@@ -60,19 +46,9 @@ def test_zero_weights_keep_positions_and_partial_weights_act_locally():
         combine_positions_normals(clean, faces, flat, lam=0.0)
 
 
-def test_sample_image_is_bilinear_over_the_mask():
-    image = np.arange(12, dtype=float).reshape(3, 4, 1)
-    mask = np.ones((3, 4), dtype=bool)
-    values, coverage = sample_image(image, mask, np.array([[1.0, 1.0], [0.5, 0.5], [2.0, 1.5]]))
-    assert np.allclose(values[:, 0], [2.5, 0.0, 5.5]) and np.allclose(coverage, 1.0)
-    mask[0, 1] = False  # the masked-out pixel drops out and the rest renormalise
-    values, coverage = sample_image(image, mask, np.array([[1.0, 1.0]]))
-    assert coverage[0] == pytest.approx(0.75) and values[0, 0] == pytest.approx((0 + 4 + 5) / 3)
-
-
 def test_gather_finds_the_rendered_normals_and_respects_occlusion():
     fine_v, fine_f = sphere(5)
-    views = render_view_set(Mesh(fine_v, fine_f), layout.standard_cameras(), np.radians(30), 64, 64)
+    views = render_view_set(Mesh(fine_v, fine_f), standard_rig(64))
     v, f = sphere(3, radius=0.4)
     normals, weights = gather_target_normals(v, f, views)
     seen = weights > 0
@@ -86,7 +62,8 @@ def test_gather_finds_the_rendered_normals_and_respects_occlusion():
     small_v, small_f = sphere(2, radius=0.1, center=(-0.45, 0.0, 0.0))
     both_v = np.concatenate([big_v, small_v])
     both_f = np.concatenate([big_f, small_f + len(big_v)])
-    one = render_view_set(Mesh(both_v, both_f), [layout.look_at((2.0, 0, 0))], np.radians(30), 64, 64)
+    one = render_view_set(Mesh(both_v, both_f),
+                          rig([layout.look_at((2.0, 0, 0))], 64, 64, fov_x=np.radians(30)))
     _, weights = gather_target_normals(both_v, both_f, one)
     assert np.all(weights[len(big_v):] == 0)
     assert (weights[:len(big_v)] > 0).mean() > 0.3

@@ -2,9 +2,13 @@ import numpy as np
 import pytest
 import torch
 
-from meshformer_core.extract import (LatticeTopology, cell_patches, dual_marching_cubes,
-                                     sparse_dual_marching_cubes)
-from meshformer_core.mesh import face_normals
+from meshformer_core.geometry.extract import (
+    LatticeTopology,
+    cell_patches,
+    dual_marching_cubes,
+    sparse_dual_marching_cubes,
+)
+from meshformer_core.geometry.mesh import face_normals
 
 
 def sphere_grid(resolution=32, radius=0.4, center=(0.03, -0.02, 0.01)):

@@ -6,12 +6,12 @@ import numpy as np
 import pytest
 import trimesh
 
-from meshformer_core.errors import InputError
-from meshformer_core.export import WORLD_TO_GLTF
-from meshformer_core.mesh import Mesh
-from meshformer_core.mesh_io import load_mesh, save_mesh
-from meshformer_core.render import sample_texture
-from meshformer_core.uv import unwrap
+from meshformer_core.formats.gltf import WORLD_TO_GLTF
+from meshformer_core.formats.mesh_io import load_mesh, save_mesh
+from meshformer_core.geometry.mesh import Mesh
+from meshformer_core.geometry.sampling import sample_texture
+from meshformer_core.shared.errors import InputError
+from meshformer_core.texture.uv import unwrap
 
 
 def _textured_mesh():
@@ -104,7 +104,7 @@ def test_parts_with_different_textures_share_one_atlas(tmp_path):
     trimesh.Scene(parts).export(path)
     loaded = load_mesh(path)
     colour = sample_texture(loaded.albedo, loaded.uv)
-    z = loaded.vertices[:, 2]
+    z = -loaded.vertices[:, 1]  # OBJ is Y up: the file's z is the world's -y
     np.testing.assert_allclose(colour[z < 0.5], [[1, 0, 0]] * int((z < 0.5).sum()), atol=0.02)
     np.testing.assert_allclose(colour[z > 0.5], [[0, 0, 1]] * int((z > 0.5).sum()), atol=0.02)
 
@@ -132,3 +132,32 @@ def test_missing_unreadable_and_empty_files_are_input_errors(tmp_path):
         load_mesh(points)
     with pytest.raises(InputError, match="unsupported"):
         save_mesh(_textured_mesh(), tmp_path / "x.fbx")
+
+
+def test_obj_is_written_and_read_y_up(tmp_path):
+    """OBJ stores a world point (x, y, z) as (x, z, -y), as Blender's OBJ exporter does by
+    default; load_mesh undoes it (tests/addon/test_axes.py checks against Blender itself)."""
+    mesh = Mesh([[0.1, 0.2, 0.3], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]], [[0, 1, 2]])
+    save_mesh(mesh, tmp_path / "tri.obj")
+    rows = [line.split()[1:] for line in (tmp_path / "tri.obj").read_text().splitlines()
+            if line.startswith("v ")]
+    np.testing.assert_allclose(np.array(rows, float)[0], [0.1, 0.3, -0.2])
+    np.testing.assert_allclose(load_mesh(tmp_path / "tri.obj").vertices, mesh.vertices)
+
+
+def test_binary_ply_with_quads_and_triangles(tmp_path):
+    """Blender exports quad meshes as binary PLY with polygons of mixed sizes, which trimesh's
+    binary reader refuses; they are read and fanned into triangles."""
+    vertices = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0], [0.5, 0.5, 1]], "<f4")
+    header = ("ply\nformat binary_little_endian 1.0\nelement vertex 5\nproperty float x\n"
+              "property float y\nproperty float z\nelement face 2\n"
+              "property list uchar uint vertex_indices\nend_header\n").encode("ascii")
+    faces = bytes([4]) + np.array([0, 1, 2, 3], "<u4").tobytes() + \
+        bytes([3]) + np.array([0, 1, 4], "<u4").tobytes()
+    (tmp_path / "mixed.ply").write_bytes(header + vertices.tobytes() + faces)
+    loaded = load_mesh(tmp_path / "mixed.ply")
+    np.testing.assert_allclose(loaded.vertices, vertices)
+    np.testing.assert_array_equal(loaded.faces, [[0, 1, 2], [0, 2, 3], [0, 1, 4]])
+    (tmp_path / "mixed.ply").write_bytes(header + vertices.tobytes() + faces[:7])  # truncated
+    with pytest.raises(InputError, match="mixed.ply"):
+        load_mesh(tmp_path / "mixed.ply")

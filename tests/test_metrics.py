@@ -7,8 +7,8 @@ import pytest
 import trimesh
 
 from meshformer_core import metrics
-from meshformer_core.errors import InputError
-from meshformer_core.mesh import Mesh
+from meshformer_core.geometry.mesh import Mesh
+from meshformer_core.shared.errors import InputError
 
 GEOMETRY_KEYS = {"fscore", "precision", "recall", "chamfer",
                  "normal_acc_5", "normal_acc_10", "normal_acc_15"}
@@ -37,7 +37,8 @@ def _plate(tilt_deg=0.0):
 def test_identical_meshes_score_perfectly():
     gt = _sphere(subdivisions=3)
     scores = metrics.evaluate(gt, gt.copy(), samples=5000)
-    assert set(scores) == GEOMETRY_KEYS | {"psnr", "normal_psnr"}
+    assert set(scores) == GEOMETRY_KEYS | {"psnr", "normal_psnr", "normal_psnr_geometry",
+                                           "normal_psnr_map"}
     assert scores["fscore"] == scores["precision"] == scores["recall"] == 1.0
     assert scores["chamfer"] == 0.0
     assert scores["normal_acc_5"] == scores["normal_acc_10"] == scores["normal_acc_15"] == 1.0
@@ -88,3 +89,43 @@ def test_psnr_of_a_constant_error():
 def test_a_mesh_without_faces_is_an_input_error():
     with pytest.raises(InputError):
         metrics.evaluate(Mesh(np.zeros((3, 3)), np.zeros((0, 3))), _plate(), colour=False)
+
+
+def test_shading_normal_psnr_counts_the_normal_map_and_only_the_mask_union():
+    """A smooth sphere shaded by its own normals misses the bumps of the true surface; with a
+    normal map baked from the bumpy surface's normals it matches them; without a map both scores
+    agree."""
+    from meshformer_core.geometry.decimate import SourceNormals
+    from meshformer_core.texture import bake, uv
+
+    fine = trimesh.creation.icosphere(subdivisions=5)
+    d = fine.vertices
+    bumps = 1 + 0.03 * np.sin(12 * d[:, 0]) * np.sin(12 * d[:, 1]) * np.sin(12 * d[:, 2])
+    gt = Mesh(d * bumps[:, None], fine.faces)
+    smooth = trimesh.creation.icosphere(subdivisions=3)
+    vertices, faces, uvs, _ = uv.unwrap(smooth.vertices, smooth.faces)
+    pred = Mesh(vertices, faces, uv=uvs)
+    plain = metrics.shading_normal_scores(pred, gt)
+    assert plain["normal_psnr_map"] == plain["normal_psnr_geometry"] < 30  # measured 25.5
+    pred.normal_map = bake.bake_normal_map(pred, size=512, normal_fn=SourceNormals(gt.vertices,
+                                                                                   gt.faces))
+    mapped = metrics.shading_normal_scores(pred, gt)
+    assert mapped["normal_psnr_geometry"] == plain["normal_psnr_geometry"]
+    assert mapped["normal_psnr_map"] > plain["normal_psnr_geometry"] + 10.0, mapped  # 40.0
+    # On the union only: a far smaller object scores far lower than the whole frame would say.
+    small = metrics.shading_normal_scores(Mesh(0.5 * gt.vertices, gt.faces), gt)
+    assert small["normal_psnr_geometry"] < 12.0, small  # measured 10.4
+
+
+def test_ground_truth_normals_are_smooth_by_angle():
+    """Sharp edges (a cube's 90 degrees) stay sharp; a sphere's facets are smoothed away."""
+    from meshformer_core.geometry.mesh import face_normals, vertex_normals
+
+    cube = trimesh.creation.box().subdivide()
+    corners = metrics.smooth_by_angle(cube.vertices, cube.faces)
+    np.testing.assert_allclose(corners, np.repeat(face_normals(cube.vertices, cube.faces)[:, None],
+                                                  3, axis=1), atol=1e-12)
+    sphere = trimesh.creation.icosphere(subdivisions=3)
+    np.testing.assert_allclose(metrics.smooth_by_angle(sphere.vertices, sphere.faces),
+                               vertex_normals(sphere.vertices, sphere.faces)[sphere.faces],
+                               atol=1e-12)

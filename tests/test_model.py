@@ -6,17 +6,23 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from meshformer_core import layout
-from meshformer_core.errors import InputError
 from meshformer_core.model.config import ViTConfig, get_config
 from meshformer_core.model.cross_attention import ProjectionAwareCrossAttention, ViewFeatures
 from meshformer_core.model.heads import FieldHeads
 from meshformer_core.model.meshformer import build_model, count_parameters
-from meshformer_core.model.sparse_conv import (CoordinateSet, SparseConv3d, SparseDown,
-                                               SparseTensor, SparseUp, trilinear_gather)
-from meshformer_core.model.sparse_voxelformer import SparseVoxelFormer, subdivide
+from meshformer_core.model.sparse_conv import (
+    CoordinateSet,
+    SparseConv3d,
+    SparseDown,
+    SparseTensor,
+    SparseUp,
+    trilinear_gather,
+)
+from meshformer_core.model.sparse_voxelformer import SparseVoxelFormer, child_voxels
 from meshformer_core.model.vit import DinoViT
 from meshformer_core.model.voxelformer import VoxelFormer
+from meshformer_core.shared import layout
+from meshformer_core.shared.errors import InputError
 
 torch.set_num_threads(1)
 
@@ -150,7 +156,7 @@ def test_voxelformer_and_sparse_voxelformer_shapes():
     occupied = torch.zeros(2, 8, 8, 8, dtype=torch.bool)
     occupied[0, 2:6, 2:6, 2:6] = True
     occupied[1, 3, 3, 3] = True
-    coords = subdivide(occupied, 2)
+    coords = child_voxels(occupied, 2)
     assert coords.shape == (8 * (64 + 1), 4) and coords[:, 1:].max() < 16
     sparse = SparseVoxelFormer(cfg.sparse, views.dim)
     out = sparse(views, coords, center, half)

@@ -5,7 +5,7 @@ import trimesh
 from PIL import Image
 
 from meshformer_core import preview
-from meshformer_core.mesh import Mesh
+from meshformer_core.geometry.mesh import Mesh
 
 
 def _red_box():

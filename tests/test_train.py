@@ -14,10 +14,10 @@ import torch.nn.functional as F
 
 from meshformer_core.data.build import SampleOptions, build_procedural
 from meshformer_core.data.dataset import SampleDataset, collate
-from meshformer_core.errors import InputError
-from meshformer_core.extract import sparse_dual_marching_cubes
+from meshformer_core.geometry.extract import sparse_dual_marching_cubes
 from meshformer_core.model.config import get_config
 from meshformer_core.model.meshformer import build_model
+from meshformer_core.shared.errors import InputError
 from meshformer_core.train.losses import VGG16_LAYOUT, VGGPerceptual, perceptual_module
 from meshformer_core.train.objective import ObjectiveConfig, TrainingModule
 from meshformer_core.train.plot import plot_run
@@ -223,11 +223,11 @@ def test_evaluation_and_plot(data_dir, tmp_path):
 
 def test_run_network_plumbing_from_a_checkpoint(data_dir, tmp_path, monkeypatch):
     """run_network from a checkpoint whose fields are replaced by an analytic sphere (r = 0.3),
-    so that the mesh, its MLP normals / colours and the bakers can be checked exactly."""
+    so that the mesh and the bakers (which query the MLPs) can be checked exactly."""
     from meshformer_core import inference
+    from meshformer_core.geometry.mesh import Mesh
+    from meshformer_core.texture.uv import unwrap
     from meshformer_core.train.evaluate import sample_views
-    from meshformer_core.uv import unwrap
-    from meshformer_core.mesh import Mesh
 
     Trainer(_config(data_dir, tmp_path / "run", max_steps=1)).run()
     real_load = inference.load_network
@@ -246,13 +246,15 @@ def test_run_network_plumbing_from_a_checkpoint(data_dir, tmp_path, monkeypatch)
     stages = []
     out = inference.run_network(views, str(tmp_path / "run" / "checkpoint.pt"),
                                 progress=lambda s, f, m: stages.append(s), texture_size=64)
-    radius = np.linalg.norm(out["vertices"], axis=1)
-    assert len(out["faces"]) > 100 and np.abs(radius - 0.3).max() < 0.04  # lattice step 1/16
-    radial = out["vertices"] / radius[:, None]
-    assert np.all(np.sum(out["vertex_normals"] * radial, axis=1) > 0.999)
-    assert np.allclose(out["vertex_colors"], 0.25)
+    radius = np.linalg.norm(out.vertices, axis=1)
+    assert len(out.faces) > 100 and np.abs(radius - 0.3).max() < 0.04  # lattice step 1/16
     assert stages == ["coarse", "fine", "extract", "enhance"]
-    v, f, uv, _ = unwrap(out["vertices"], out["faces"])
-    albedo = out["bake_albedo"](Mesh(v, f, uv=uv))
+    assert set(out.timings) == {"network", "enhance"} and out.warnings == []
+    v, f, uv, _ = unwrap(out.vertices, out.faces)
+    albedo = out.bake_albedo(Mesh(v, f, uv=uv))
     assert albedo.shape == (64, 64, 3) and np.all(albedo == 64)
-    assert out["bake_normal_map"](Mesh(v, f, uv=uv)).shape == (64, 64, 3)
+    # The normal MLP is exactly radial, and so nearly the sphere mesh's own normal: the baked
+    # tangent-space map is nearly flat (0, 0, 1) where the mesh's UV charts cover it.
+    normal_map = out.bake_normal_map(Mesh(v, f, uv=uv))
+    assert normal_map.shape == (64, 64, 3)
+    assert np.median(normal_map[..., 2]) > 250 and np.median(np.abs(normal_map[..., :2] - 127.5)) < 8

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 import trimesh
 
-from meshformer_core.errors import InputError
-from meshformer_core.uv import unwrap
+from meshformer_core.shared.errors import InputError
+from meshformer_core.texture.uv import unwrap
 
 
 def _bumpy_sphere(subdivisions):
@@ -42,8 +42,9 @@ def test_unwrap_is_deterministic():
 def test_charts_are_padded_apart_at_1024():
     """Texels of different charts never touch: the packer left padding between them."""
     from scipy import ndimage
-    from meshformer_core.bake import texels
-    from meshformer_core.mesh import Mesh
+
+    from meshformer_core.geometry.mesh import Mesh
+    from meshformer_core.texture.bake import texels
 
     vertices, faces = _bumpy_sphere(2)
     new_vertices, new_faces, uv, _ = unwrap(vertices, faces)

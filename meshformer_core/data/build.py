@@ -9,20 +9,19 @@ SDF on a lattice of `sdf_res` cells over the box [-0.5, 0.5]^3 (negative inside;
 as one compressed .npz (keys listed in `SampleOptions`'s docstring; loaded by data.dataset).
 """
 
-import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from meshformer_core import layout
-from meshformer_core.errors import InputError
-from meshformer_core.mesh import Mesh, normalized_to_sphere
+from meshformer_core.data.sdf import mesh_sdf, occupancy_from_sdf
+from meshformer_core.data.shapes import random_rotation, random_shape, shape_mesh
+from meshformer_core.formats import atomic
+from meshformer_core.geometry.cameras import rig
+from meshformer_core.geometry.mesh import Mesh, normalized_to_sphere
 from meshformer_core.render import render_view_set
-
-from .sdf import mesh_sdf, occupancy_from_sdf
-from .shapes import random_rotation, random_shape, shape_mesh
+from meshformer_core.shared import layout
+from meshformer_core.shared.errors import InputError
 
 MESH_SUFFIXES = (".obj", ".ply", ".glb", ".gltf", ".stl", ".off")
 BOX_HALF = 0.5
@@ -51,7 +50,8 @@ def make_sample(mesh: Mesh, rotation: np.ndarray, options: SampleOptions) -> dic
                         else mesh.vertex_normals @ rotation.T)
     cameras = np.array(layout.standard_cameras(), dtype=np.float64)
     fov = np.radians(layout.FOV_DEG)
-    views = render_view_set(rotated, cameras, fov, options.image_size, options.image_size)
+    size = options.image_size
+    views = render_view_set(rotated, rig(cameras, size, size, fov_x=fov))
     sdf = mesh_sdf(rotated, options.sdf_res, half=BOX_HALF)
     occupancy_sdf = sdf if options.sdf_res % options.occupancy_res == 0 else \
         mesh_sdf(rotated, options.occupancy_res, half=BOX_HALF)
@@ -74,11 +74,9 @@ def make_sample(mesh: Mesh, rotation: np.ndarray, options: SampleOptions) -> dic
 
 
 def write_sample(sample: dict, path: Path) -> None:
-    """Write atomically (temp file in the same folder, then rename)."""
-    fd, tmp = tempfile.mkstemp(suffix=".npz", dir=path.parent)
-    os.close(fd)
-    np.savez_compressed(tmp, **sample)
-    os.replace(tmp, path)
+    """Write atomically (atomic.replaced_file)."""
+    with atomic.replaced_file(path) as staged:
+        np.savez_compressed(staged, **sample)
 
 
 def parse_shard(text: str):
@@ -97,7 +95,7 @@ def build_from_meshes(mesh_dir, out_dir, options: SampleOptions, shard=(0, 1), s
     """Samples of every mesh in `mesh_dir` (recursively; OBJ, PLY, GLB, GLTF, STL, OFF) whose
     sorted index i has i % N == K, `options.rotations` random rotations each (seeded per mesh,
     so shards and reruns agree). Existing samples are kept (a rerun resumes). Returns the paths."""
-    from meshformer_core.mesh_io import load_mesh
+    from meshformer_core.formats.mesh_io import load_mesh
 
     files = sorted(p for p in Path(mesh_dir).rglob("*") if p.suffix.lower() in MESH_SUFFIXES)
     if not files:

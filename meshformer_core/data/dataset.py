@@ -5,8 +5,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from meshformer_core.errors import InputError
-from meshformer_core.mesh import Mesh
+from meshformer_core.geometry.mesh import Mesh
+from meshformer_core.shared.errors import InputError
 
 
 def sample_files(folder) -> list:

@@ -12,7 +12,7 @@ import numpy as np
 from scipy import ndimage
 from scipy.spatial import cKDTree
 
-from meshformer_core.mesh import Mesh, face_normals
+from meshformer_core.geometry.mesh import Mesh, face_normals
 
 
 def lattice_points(resolution: int, center, half: float) -> np.ndarray:

@@ -11,8 +11,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from meshformer_core.extract import dual_marching_cubes
-from meshformer_core.mesh import Mesh
+from meshformer_core.geometry.extract import dual_marching_cubes
+from meshformer_core.geometry.mesh import Mesh
 
 KINDS = ("sphere", "box", "cylinder", "torus", "capsule", "superquadric")
 PATTERNS = ("plain", "stripes", "checker", "blend")

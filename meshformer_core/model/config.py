@@ -9,7 +9,7 @@ import copy
 from dataclasses import asdict, dataclass, field
 from typing import Optional, Tuple
 
-from meshformer_core.errors import InputError
+from meshformer_core.shared.errors import InputError
 
 
 @dataclass

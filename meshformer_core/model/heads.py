@@ -4,7 +4,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from .config import HeadConfig
+from meshformer_core.model.config import HeadConfig
 
 
 def _mlp(cin: int, cout: int, cfg: HeadConfig) -> nn.Sequential:

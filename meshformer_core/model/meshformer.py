@@ -11,13 +11,13 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from .config import ModelConfig
-from .cross_attention import ViewFeatures
-from .heads import FieldHeads
-from .sparse_conv import SparseTensor, trilinear_gather, unique_coords
-from .sparse_voxelformer import SparseVoxelFormer, subdivide
-from .vit import DinoViT
-from .voxelformer import VoxelFormer
+from meshformer_core.model.config import ModelConfig
+from meshformer_core.model.cross_attention import ViewFeatures
+from meshformer_core.model.heads import FieldHeads
+from meshformer_core.model.sparse_conv import SparseTensor, trilinear_gather, unique_coords
+from meshformer_core.model.sparse_voxelformer import SparseVoxelFormer, child_voxels
+from meshformer_core.model.vit import DinoViT
+from meshformer_core.model.voxelformer import VoxelFormer
 
 
 def sdf_lattice(fine_coords: torch.Tensor, factor: int, fine_res: int) -> torch.Tensor:
@@ -78,7 +78,7 @@ class MeshFormer(nn.Module):
                         half: torch.Tensor) -> SparseTensor:
         """Fine sparse features over the occupied coarse voxels (B, R, R, R) bool, subdivided."""
         factor = self.cfg.fine_res // self.cfg.coarse_res
-        return self.sparse_voxelformer(views, subdivide(occupied, factor), center, half)
+        return self.sparse_voxelformer(views, child_voxels(occupied, factor), center, half)
 
     def query(self, feats: SparseTensor, points: torch.Tensor, batch: torch.Tensor,
               center: torch.Tensor, half: torch.Tensor) -> torch.Tensor:

@@ -11,14 +11,13 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from .config import UNetConfig
-from .cross_attention import ProjectionAwareCrossAttention, ViewFeatures
-from .sparse_conv import (CoordinateSet, SparseDown, SparseLinear, SparseResBlock, SparseTensor,
-                          SparseUp)
-from .voxelformer import BottleneckTransformer
+from meshformer_core.model.config import UNetConfig
+from meshformer_core.model.cross_attention import ProjectionAwareCrossAttention, ViewFeatures
+from meshformer_core.model.sparse_conv import (CoordinateSet, SparseDown, SparseLinear, SparseResBlock, SparseTensor, SparseUp, )
+from meshformer_core.model.voxelformer import BottleneckTransformer
 
 
-def subdivide(occupancy: torch.Tensor, factor: int) -> torch.Tensor:
+def child_voxels(occupancy: torch.Tensor, factor: int) -> torch.Tensor:
     """Fine voxel coordinates (N, 4) int64 (batch, x, y, z) of the occupied coarse voxels
     (B, R, R, R) bool, each split into factor^3 children."""
     coarse = torch.nonzero(occupancy)  # (n, 4)

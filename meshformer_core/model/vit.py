@@ -12,11 +12,10 @@ import math
 
 import torch
 import torch.nn.functional as F
+from meshformer_core.shared.errors import InputError
 from torch import nn
 
-from meshformer_core.errors import InputError
-
-from .config import ViTConfig
+from meshformer_core.model.config import ViTConfig
 
 log = logging.getLogger(__name__)
 

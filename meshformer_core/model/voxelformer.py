@@ -14,8 +14,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from .config import UNetConfig
-from .cross_attention import ProjectionAwareCrossAttention, ViewFeatures
+from meshformer_core.model.config import UNetConfig
+from meshformer_core.model.cross_attention import ProjectionAwareCrossAttention, ViewFeatures
 
 
 def _groups(c: int) -> int:

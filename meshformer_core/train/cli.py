@@ -18,13 +18,27 @@ def _flag_type(annotation):
     return next(a for a in getattr(annotation, "__args__", ()) if a is not type(None))
 
 
+DATA_IMAGE_SIZE = 128  # px: view size of `data` samples without --config or --image-size
+DATA_SDF_RES = 64  # SDF lattice cells per side of `data` samples without --config or --sdf-res
+CONFIG_HELP = "the network's configuration (tiny, small, paper); --model is the same flag"
+
+
+def _add_config_flag(p, default, helptext=CONFIG_HELP) -> None:
+    """--config NAME (alias --model) of every subcommand that names a network configuration."""
+    p.add_argument("--config", "--model", dest="model", default=default, metavar="NAME",
+                   help=helptext)
+
+
 def _add_train_flags(p) -> None:
-    """One flag per TrainConfig field (--max-steps for max_steps, --no-resume for resume ...)."""
-    from .config import TrainConfig
+    """One flag per TrainConfig field (--max-steps for max_steps, --no-resume for resume ...);
+    the field `model` is --config (alias --model), as everywhere."""
+    from meshformer_core.train.config import TrainConfig
 
     for f in fields(TrainConfig):
         flag = "--" + f.name.replace("_", "-")
-        if f.type is bool:
+        if f.name == "model":
+            _add_config_flag(p, f.default)
+        elif f.type is bool:
             p.add_argument(flag, dest=f.name, action=argparse.BooleanOptionalAction, default=f.default)
         else:
             p.add_argument(flag, dest=f.name, type=_flag_type(f.type), default=f.default)
@@ -33,7 +47,7 @@ def _add_train_flags(p) -> None:
 def register(sub) -> None:
     """Add model-info, data, train and plot to an argparse subparsers object."""
     p = sub.add_parser("model-info", help="parameter count of each part of a network config")
-    p.add_argument("--config", default="small")
+    _add_config_flag(p, "small")
     p.add_argument("--json", action="store_true")
     p.set_defaults(handler=cmd_model_info)
 
@@ -52,8 +66,13 @@ def register(sub) -> None:
                                 "training shapes to OUT/train)")
         q.add_argument("--shard", default="0/1", help="K/N: this process makes item i when i %% N == K")
         q.add_argument("--rotations", type=int, default=1, help="random rotations per shape (paper: 10)")
-        q.add_argument("--image-size", type=int, default=128)
-        q.add_argument("--sdf-res", type=int, default=64, help="SDF lattice cells per side (paper: 512)")
+        _add_config_flag(q, None, "take --image-size and --sdf-res from this network "
+                                  "configuration (tiny, small, paper); --model is the same flag")
+        q.add_argument("--image-size", type=int,
+                       help=f"view size in px (default: the config's, else {DATA_IMAGE_SIZE})")
+        q.add_argument("--sdf-res", type=int,
+                       help="SDF lattice cells per side (default: the config's, else "
+                            f"{DATA_SDF_RES}; paper: 512)")
         q.add_argument("--seed", type=int, default=0)
         q.set_defaults(handler=cmd_data)
 
@@ -71,9 +90,9 @@ def cmd_model_info(args) -> int:
     from meshformer_core.model.config import get_config
     from meshformer_core.model.meshformer import build_model, count_parameters
 
-    counts = count_parameters(build_model(get_config(args.config), device="meta"))
+    counts = count_parameters(build_model(get_config(args.model), device="meta"))
     if args.json:
-        print(json.dumps({"config": args.config, "parameters": counts}, indent=2))
+        print(json.dumps({"config": args.model, "parameters": counts}, indent=2))
     else:
         for name, n in counts.items():
             print(f"{name:20s} {n:>14,d}")
@@ -81,10 +100,16 @@ def cmd_model_info(args) -> int:
 
 
 def cmd_data(args) -> int:
-    from meshformer_core.data.build import (SampleOptions, build_from_meshes, build_procedural,
-                                            parse_shard)
+    from meshformer_core.data.build import (SampleOptions, build_from_meshes, build_procedural, parse_shard, )
 
-    options = SampleOptions(image_size=args.image_size, sdf_res=args.sdf_res, rotations=args.rotations)
+    image_size, sdf_res = DATA_IMAGE_SIZE, DATA_SDF_RES
+    if args.model:
+        from meshformer_core.model.config import get_config
+
+        config = get_config(args.model)
+        image_size, sdf_res = config.image_size, config.sdf_res
+    options = SampleOptions(image_size=args.image_size or image_size, sdf_res=args.sdf_res or sdf_res,
+                            rotations=args.rotations)
     shard = parse_shard(args.shard)
     progress = getattr(args, "reporter", None)
     report = (lambda f, m: progress.progress("data", f, m)) if progress else None
@@ -103,7 +128,7 @@ def cmd_data(args) -> int:
 def cmd_train(args) -> int:
     import torch
 
-    from .trainer import TrainConfig, Trainer
+    from meshformer_core.train.trainer import TrainConfig, Trainer
 
     if getattr(args, "threads", 0) > 0:  # `meshformer --threads N train` sets it before this
         torch.set_num_threads(args.threads)
@@ -116,7 +141,7 @@ def cmd_train(args) -> int:
 
 
 def cmd_plot(args) -> int:
-    from .plot import plot_run
+    from meshformer_core.train.plot import plot_run
 
     print(plot_run(args.run_dir, args.out))
     return 0

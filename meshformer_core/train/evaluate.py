@@ -6,13 +6,13 @@ extracted by the same dual marching cubes)."""
 import numpy as np
 
 from meshformer_core import metrics
-from meshformer_core.coarse import silhouette_sdf
 from meshformer_core.data.sdf import lattice_points
-from meshformer_core.errors import InputError
-from meshformer_core.extract import dual_marching_cubes
+from meshformer_core.fit.coarse import silhouette_sdf
+from meshformer_core.formats.viewset import ViewSet
+from meshformer_core.geometry.extract import dual_marching_cubes
+from meshformer_core.geometry.mesh import Mesh
 from meshformer_core.inference import predict
-from meshformer_core.mesh import Mesh
-from meshformer_core.views import ViewSet
+from meshformer_core.shared.errors import InputError
 
 HULL_RESOLUTION = 64
 

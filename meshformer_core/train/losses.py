@@ -19,9 +19,8 @@ from dataclasses import dataclass
 
 import torch
 import torch.nn.functional as F
+from meshformer_core.shared.errors import InputError
 from torch import nn
-
-from meshformer_core.errors import InputError
 
 log = logging.getLogger(__name__)
 

@@ -18,9 +18,8 @@ import torch.nn.functional as F
 from torch import nn
 
 from meshformer_core.model.meshformer import MeshFormer
-
-from .losses import LossWeights, occupancy_target, total_loss
-from .surface import SurfaceHits, extract_surface, paint, surface_hits
+from meshformer_core.train.losses import LossWeights, occupancy_target, total_loss
+from meshformer_core.train.surface import SurfaceHits, extract_surface, paint, surface_hits
 
 WHITE = (1.0, 1.0, 1.0)
 ZERO = (0.0, 0.0, 0.0)

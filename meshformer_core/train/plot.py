@@ -12,7 +12,8 @@ from pathlib import Path
 import numpy as np
 from PIL import Image, ImageDraw
 
-from meshformer_core.errors import InputError
+from meshformer_core.formats import atomic
+from meshformer_core.shared.errors import InputError
 
 COLOURS = [(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189),
            (140, 86, 75), (227, 119, 194)]
@@ -110,5 +111,6 @@ def plot_run(run_dir, out_path=None) -> Path:
             p.line(es, vals, COLOURS[j])
             p.line([es[0], es[-1]] if len(es) > 1 else [es[0], es[0] + 1], [hull, hull], (0, 0, 0), dashed=True)
         draw.text((500, 265), "solid: network   dashed: visual hull", fill=(0, 0, 0))
-    image.save(out_path, optimize=True)
+    with atomic.replaced_file(out_path) as staged:
+        image.save(staged, optimize=True)
     return out_path

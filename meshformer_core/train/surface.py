@@ -12,9 +12,9 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from meshformer_core.cameras import pixel_rays
-from meshformer_core.extract import sparse_dual_marching_cubes
-from meshformer_core.render import rasterize
+from meshformer_core.geometry.cameras import Camera, pixel_rays
+from meshformer_core.geometry.extract import sparse_dual_marching_cubes
+from meshformer_core.geometry.raster import rasterize
 
 
 @dataclass
@@ -36,8 +36,8 @@ def extract_surface(lattice: torch.Tensor, sdf: torch.Tensor, origin, voxel_size
 
 
 def ray_triangle_points(origin: torch.Tensor, dirs: torch.Tensor, tri: torch.Tensor) -> torch.Tensor:
-    """Points where rays origin (3,) + t dirs (k, 3) meet the planes of triangles tri (k, 3, 3)
-    (Moeller-Trumbore's t); differentiable in tri."""
+    """Points where rays origin (3,) or (k, 3) + t dirs (k, 3) meet the planes of triangles
+    tri (k, 3, 3) (Moeller-Trumbore's t); differentiable in tri."""
     e1, e2 = tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]
     normal = torch.cross(e1, e2, dim=1)
     denom = (dirs * normal).sum(1)
@@ -49,13 +49,15 @@ def ray_triangle_points(origin: torch.Tensor, dirs: torch.Tensor, tri: torch.Ten
 def surface_hits(vertices: torch.Tensor, faces: np.ndarray, c2w: np.ndarray, fov_x: float,
                  w: int, h: int) -> SurfaceHits:
     """Visible surface points of the mesh in one camera (c2w (4, 4) numpy)."""
-    raster = rasterize(vertices.detach().double().cpu().numpy(), faces, c2w, fov_x, w, h)
+    camera = Camera(c2w, w, h, fov_x=fov_x)
+    raster = rasterize(vertices.detach().double().cpu().numpy(), faces, camera)
     hit = raster.face_id.reshape(-1) >= 0
     pixel = np.flatnonzero(hit)
-    eye, dirs = pixel_rays(c2w, fov_x, w, h)
+    eye, dirs = pixel_rays(camera)
     device, dtype = vertices.device, vertices.dtype
     tri = vertices[torch.from_numpy(faces[raster.face_id.reshape(-1)[pixel]]).to(device)]
-    points = ray_triangle_points(torch.as_tensor(eye, dtype=dtype, device=device),
+    points = ray_triangle_points(torch.as_tensor(eye.reshape(-1, 3)[pixel], dtype=dtype,
+                                                 device=device),
                                  torch.as_tensor(dirs.reshape(-1, 3)[pixel], dtype=dtype,
                                                  device=device), tri)
     return SurfaceHits(torch.from_numpy(pixel).to(device), points)

@@ -11,7 +11,6 @@ optimizer and scheduler state restored) repeats the uninterrupted run exactly on
 import json
 import logging
 import math
-import os
 import time
 from dataclasses import asdict
 from pathlib import Path
@@ -21,14 +20,14 @@ import numpy as np
 import torch
 
 from meshformer_core.data.dataset import SampleDataset, collate
-from meshformer_core.errors import InputError
+from meshformer_core.formats import atomic
 from meshformer_core.model.config import ModelConfig, get_config
 from meshformer_core.model.meshformer import build_model, count_parameters
-
-from .config import TrainConfig
-from .distributed import World, barrier, init_world, mean_over_world, shutdown
-from .losses import perceptual_module
-from .objective import ObjectiveConfig, TrainingModule
+from meshformer_core.shared.errors import InputError
+from meshformer_core.train.config import TrainConfig
+from meshformer_core.train.distributed import World, barrier, init_world, mean_over_world, shutdown
+from meshformer_core.train.losses import perceptual_module
+from meshformer_core.train.objective import ObjectiveConfig, TrainingModule
 
 log = logging.getLogger(__name__)
 
@@ -82,9 +81,8 @@ def save_checkpoint(path: Path, model, optimizer, scheduler, step: int, cfg: Tra
     state = {"model": model.state_dict(), "optimizer": optimizer.state_dict(),
              "scheduler": scheduler.state_dict(), "step": step, "train_config": asdict(cfg),
              "model_config": model_cfg.to_dict()}
-    tmp = path.with_suffix(".tmp")
-    torch.save(state, tmp)
-    os.replace(tmp, path)
+    with atomic.replaced_file(path) as staged:
+        torch.save(state, staged)
 
 
 class Trainer:
@@ -167,7 +165,7 @@ class Trainer:
         if self.heldout_dir is None or not self.world.main:
             barrier(self.world)
             return None
-        from .evaluate import evaluate_heldout, visual_hull_baseline
+        from meshformer_core.train.evaluate import evaluate_heldout, visual_hull_baseline
 
         held = SampleDataset(self.heldout_dir)
         count = min(self.cfg.eval_samples, len(held))

@@ -105,3 +105,8 @@ def pytest_unconfigure(config):
         sys.stdout.flush()
         sys.stderr.flush()
         os._exit(_session_status["exit"])
+
+
+def jobs_left(folder):
+    """The job folders left in job root `folder` (its logs folder aside)."""
+    return sorted(name for name in os.listdir(folder) if name != "logs")

@@ -8,7 +8,7 @@ import subprocess
 
 import bpy
 
-from conftest import PACKAGE, add_suzanne
+from conftest import PACKAGE, add_suzanne, jobs_left
 
 
 def _linked_node(socket):
@@ -64,7 +64,7 @@ def test_generate_suzanne_imports_an_aligned_textured_mesh(addon, job_folder, tm
     assert normal.type == 'TEX_IMAGE' and normal.image.colorspace_settings.name == 'Non-Color'
     for image in (albedo.image, normal.image):
         assert image.packed_file is not None and tuple(image.size) == (512, 512)
-    assert os.listdir(job_folder) == []  # packed: the job folder is gone
+    assert jobs_left(job_folder) == []  # packed: the job folder is gone
 
     # Aligned with the source, in DESIGN.md's metrics (no alignment applied).
     scores = _core_metrics(result, suzanne, tmp_path)

@@ -5,7 +5,7 @@ import re
 import bpy
 import pytest
 
-from conftest import PACKAGE, add_suzanne
+from conftest import PACKAGE, add_suzanne, jobs_left
 
 
 @pytest.fixture
@@ -38,9 +38,9 @@ def test_missing_interpreter_says_how_to_fix_it(preferences, job_folder):
     add_suzanne()
     preferences.core_python = "/nonexistent/bin/python"
     with pytest.raises(RuntimeError, match=r"not found: /nonexistent/bin/python.*Preferences > "
-                                           r"Add-ons > MeshFormer.*Create Environment"):
+                                           r"Add-ons > MeshFormer.*Blender's own Python"):
         _generate_small()
-    assert os.listdir(job_folder) == []
+    assert jobs_left(job_folder) == []
 
 
 def test_core_error_becomes_a_report_with_message_and_hint(preferences, job_folder, fake_core):
@@ -48,7 +48,7 @@ def test_core_error_becomes_a_report_with_message_and_hint(preferences, job_fold
     preferences.core_python = fake_core("fail")
     with pytest.raises(RuntimeError, match=r"frame 3 has no image\. render the views again"):
         _generate_small()
-    assert os.listdir(job_folder) == []
+    assert jobs_left(job_folder) == []
     assert "Suzanne_meshformer" not in bpy.data.objects
 
 
@@ -58,17 +58,17 @@ def test_wrong_interpreter_reports_its_error_and_points_to_check_environment(
     preferences.core_python = fake_core("crash")
     with pytest.raises(RuntimeError, match=r"No module named 'torch'.*Check Environment"):
         _generate_small()
-    assert os.listdir(job_folder) == []
+    assert jobs_left(job_folder) == []
 
 
 def test_empty_selection_is_refused_before_anything_starts(job_folder):
     add_suzanne().select_set(False)
-    with pytest.raises(RuntimeError, match="Nothing to reconstruct: no mesh"):
+    with pytest.raises(RuntimeError, match="Nothing to reconstruct: nothing is selected"):
         _generate_small()
     with pytest.raises(RuntimeError, match="Enhance needs a mesh object"):
         bpy.context.view_layer.objects.active = None
         bpy.ops.meshformer.enhance_selected()
-    assert os.listdir(job_folder) == []
+    assert jobs_left(job_folder) == []
 
 
 def test_cancel_mid_run_kills_the_core_and_removes_the_job_folder(addon, job_folder, fake_core):
@@ -85,10 +85,10 @@ def test_cancel_mid_run_kills_the_core_and_removes_the_job_folder(addon, job_fol
     assert progress.message.startswith("step")
     # The core's command line names its output folder, inside this test's job folder.
     assert len(_processes_running(str(job_folder))) == 1
-    assert len(os.listdir(job_folder)) == 1
+    assert len(jobs_left(job_folder)) == 1
     steps.close()
     assert _processes_running(str(job_folder)) == []
-    assert os.listdir(job_folder) == []
+    assert jobs_left(job_folder) == []
     assert not bpy.context.window_manager.meshformer_status.running
 
 
@@ -105,5 +105,5 @@ def test_network_engines_without_weights_are_refused_before_anything_starts(job_
         finally:
             settings.engine = 'fit'
     assert "render" not in capsys.readouterr().out  # refused before the views were rendered
-    assert os.listdir(job_folder) == []
+    assert jobs_left(job_folder) == []
     assert "Suzanne_meshformer" not in bpy.data.objects

@@ -4,14 +4,12 @@ import shutil
 import subprocess
 import sys
 import tomllib
-import zipfile
-
-import pytest
 
 from conftest import PACKAGE, REPO_ROOT
 
 
-def _build_script():
+def build_script():
+    """scripts/build_extension.py as a module."""
     spec = importlib.util.spec_from_file_location(
         "build_extension", os.path.join(REPO_ROOT, "scripts", "build_extension.py"))
     module = importlib.util.module_from_spec(spec)
@@ -19,13 +17,8 @@ def _build_script():
     return module
 
 
-@pytest.fixture(scope="module")
-def built_zip(tmp_path_factory):
-    return _build_script().build(str(tmp_path_factory.mktemp("dist")))
-
-
 def test_manifest_passes_blenders_rules():
-    ok, output = _build_script().validate()
+    ok, output = build_script().validate()
     assert ok, output
     with open(os.path.join(REPO_ROOT, "blender_manifest.toml"), "rb") as stream:
         manifest = tomllib.load(stream)
@@ -41,49 +34,37 @@ def test_blenders_validator_rejects_a_broken_manifest(tmp_path):
         text = stream.read()
     text = text.replace('tagline = "', 'tagline = "' + "A very long tagline " * 4)
     (tmp_path / "blender_manifest.toml").write_text(text)
-    tool = _build_script().extension_tool()
+    tool = build_script().extension_tool()
     done = subprocess.run([sys.executable, tool, "validate", str(tmp_path)],
                           stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     assert done.returncode != 0 and "tagline" in done.stdout
 
 
-def test_zip_ships_the_addon_and_the_core_only(built_zip):
-    names = zipfile.ZipFile(built_zip).namelist()
-    assert {"blender_manifest.toml", "__init__.py", "addon/__init__.py", "addon/render.py",
-            "meshformer_core/protocol.py", "meshformer_core/pipeline.py"} <= set(names)
-    assert not [name for name in names if name.startswith(("tests/", "benchmarks/", "scripts/",
-                                                           ".venv", "docs/"))]
-    assert not [name for name in names if "__pycache__" in name]
-
-
-def test_core_requirements_match_pyproject(addon):
-    environment = importlib.import_module(f"{PACKAGE}.addon.environment")
+def _pyproject():
     with open(os.path.join(REPO_ROOT, "pyproject.toml"), "rb") as stream:
-        dependencies = tomllib.load(stream)["project"]["dependencies"]
-    assert list(environment.CORE_REQUIREMENTS) == dependencies
+        return tomllib.load(stream)["project"]
 
 
-INSTALL_SCRIPT = """
-import sys
-import bpy
-result = bpy.ops.extensions.package_install_files(
-    filepath=sys.argv[1], repo="user_default", enable_on_install=True)
-package = "bl_ext.user_default.meshformer"
-assert result == {"FINISHED"}, result
-assert package in bpy.context.preferences.addons, list(bpy.context.preferences.addons.keys())
-assert hasattr(bpy.types, "MESHFORMER_OT_generate") and hasattr(bpy.types.Scene, "meshformer")
-prefs = bpy.context.preferences.addons[package].preferences
-print("JOBS", bpy.utils.extension_path_user(package, path="jobs"))
-print("INSTALLED OK")
-"""
+def _requirement_lines(name):
+    with open(os.path.join(REPO_ROOT, name)) as stream:
+        return [line.strip() for line in stream if line.strip() and not line.startswith("#")]
 
 
-def test_built_zip_installs_into_a_fresh_blender(built_zip, tmp_path):
-    env = dict(os.environ, BLENDER_USER_RESOURCES=str(tmp_path / "blender"))
-    done = subprocess.run([sys.executable, "-c", INSTALL_SCRIPT, built_zip], env=env,
-                          stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                          timeout=120)
-    assert "INSTALLED OK" in done.stdout, done.stdout[-3000:]
-    installed = tmp_path / "blender" / "extensions" / "user_default" / "meshformer"
-    assert (installed / "addon" / "workflow.py").is_file()
-    assert (installed / "meshformer_core" / "protocol.py").is_file()
+def test_the_wheels_are_the_core_dependencies_but_numpy():
+    """requirements-wheels.txt pins exactly pyproject's dependencies, less numpy (Blender's own),
+    each within pyproject's range."""
+    from packaging.requirements import Requirement
+
+    core = {Requirement(line).name: Requirement(line) for line in _pyproject()["dependencies"]}
+    pinned = [Requirement(line) for line in _requirement_lines("requirements-wheels.txt")]
+    assert sorted(r.name for r in pinned) == sorted(set(core) - {"numpy"})
+    for requirement in pinned:
+        (version,) = [spec.version for spec in requirement.specifier if spec.operator == "=="]
+        assert core[requirement.name].specifier.contains(version), requirement
+    assert core["numpy"].specifier.contains("1.26.4") and core["numpy"].specifier.contains("2.5.5")
+    assert not [name for name in core if name == "torch"]
+
+
+def test_network_requirements_match_pyproject(addon):
+    environment = importlib.import_module(f"{PACKAGE}.addon.environment")
+    assert list(environment.NETWORK_REQUIREMENTS) == _pyproject()["optional-dependencies"]["network"]

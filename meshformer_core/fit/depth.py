@@ -1,0 +1,219 @@
+"""Normals to depth: each view's normal map integrated into a depth map anchored to the current
+surface, and moved along its rays to fit the other views' silhouettes.
+
+The integration is a least-squares fit of log-depth (perspective) or depth (orthographic) whose
+differences between neighbouring pixels are those of the plane of their mean normal (exact for
+planes), anchored to the rendered depth, with neighbour pairs at grazing normals down-weighted and
+pairs across depth jumps of the anchor cut (they straddle occluding contours). A map is then moved
+along its rays (one offset, a 1-D search: a rescaling about a perspective camera, a shift along an
+orthographic camera's axis) so that its points fall inside the other views' silhouette cones (the
+hull anchor sits too near). In the first round each view is integrated with several anchor
+weights, and a looser map is taken only where it fits the other silhouettes clearly better
+(`view_depths`).
+
+Frames: depth is -Z camera (geometry/cameras.py); camera-space rays (cameras.camera_rays) have
+origins o and directions r with r_z = -1, so the point at depth z on a pixel's ray is o + z r
+(o = 0 under perspective).
+"""
+
+import numpy as np
+import scipy.sparse as sp
+from scipy import ndimage
+from scipy.sparse.linalg import spsolve
+
+from meshformer_core.fit.coarse import silhouette_sdf
+from meshformer_core.fit.config import DEFAULT, FitConfig
+from meshformer_core.geometry.cameras import camera_rays, camera_to_world, pixels_to_metres
+from meshformer_core.geometry.raster import rasterize
+from meshformer_core.shared import layout
+from meshformer_core.shared.errors import InputError
+
+
+def depth_unit(camera) -> float:
+    """The depth scale (metres) of an orthographic camera's depth maps: the distance at which the
+    standard perspective camera (layout.FOV_DEG) sees its ortho_scale across, so that
+    FitConfig.depth_jump and the scale offsets, relative depths under perspective, mean the same
+    there."""
+    return camera.ortho_scale / (2.0 * np.tan(np.radians(layout.FOV_DEG) / 2.0))
+
+
+def _to_unknown(depth, camera):
+    """Depth -> the unknown that normal integration solves for: log-depth (perspective, where a
+    plane's depths are related by ratios), depth itself (orthographic, by differences)."""
+    return depth if camera.orthographic else np.log(depth)
+
+
+def shift_depth(depth, offset, camera):
+    """A depth map (any shape) moved along its rays by `offset` (a scale offset, broadcastable):
+    scaled by exp(offset) about a perspective camera, shifted by offset * depth_unit along an
+    orthographic camera's axis."""
+    if camera.orthographic:
+        return depth + offset * depth_unit(camera)
+    return depth * np.exp(offset)
+
+
+def shift_points(points_cam, offset, camera):
+    """Camera-space points (..., 3) on their pixels' rays moved as `shift_depth` moves their
+    depths: offset (...) broadcast against the points' leading shape."""
+    offset = np.asarray(offset, dtype=np.float64)[..., None]
+    if camera.orthographic:
+        return points_cam + offset * depth_unit(camera) * np.array([0.0, 0.0, -1.0])
+    return np.exp(offset) * points_cam
+
+
+def _pairs(mask: np.ndarray):
+    """Neighbouring mask pixel pairs as flat pixel indices (a (q,), b (q,)): right and down."""
+    h, w = mask.shape
+    flat = np.arange(h * w).reshape(h, w)
+    right = mask[:, :-1] & mask[:, 1:]
+    down = mask[:-1] & mask[1:]
+    a = np.concatenate([flat[:, :-1][right], flat[:-1][down]])
+    b = np.concatenate([flat[:, 1:][right], flat[1:][down]])
+    return a, b
+
+
+def _pair_equations(normals, origins, rays, anchor_x, a, b, camera, config: FitConfig):
+    """Steps (q,) of the unknown (`_to_unknown`) from pixel a to pixel b and their weights (q,).
+
+    normals, origins, rays (h*w, 3) camera space (cameras.camera_rays: the point at depth z is
+    o + z r), anchor_x (h*w,) the anchor's unknown (nan = none). On a plane of normal n,
+    n . (o + z r) is constant: under perspective (o = 0) log z_b - log z_a = log(n.r_a / n.r_b),
+    under orthographic projection (r shared) z_b - z_a = n . (o_a - o_b) / (n . r); both taken
+    with the pair's mean normal.
+    """
+    mean = normals[a] + normals[b]
+    mean /= np.maximum(np.linalg.norm(mean, axis=1, keepdims=True), 1e-12)
+    ca, cb = np.einsum("ij,ij->i", mean, rays[a]), np.einsum("ij,ij->i", mean, rays[b])
+    facing = (ca < -1e-6) & (cb < -1e-6)
+    if camera.orthographic:
+        step = np.einsum("ij,ij->i", mean, origins[a] - origins[b]) / np.where(facing, ca, -1.0)
+        jump_limit = config.depth_jump * depth_unit(camera)
+    else:
+        step = np.log(np.abs(ca) + 1e-12) - np.log(np.abs(cb) + 1e-12)
+        jump_limit = config.depth_jump
+    step = np.where(facing, step, 0.0)
+    unit = np.linalg.norm(rays, axis=1)
+    cos = np.minimum(-np.einsum("ij,ij->i", normals[a], rays[a]) / unit[a],
+                     -np.einsum("ij,ij->i", normals[b], rays[b]) / unit[b])
+    weight = np.where(facing, np.clip(cos / config.grazing, 0.0, 1.0) ** 2, 0.0)
+    # Where the anchor jumps much more than the normals say, the pair straddles an occluding
+    # contour: cut it.
+    jump = np.abs(anchor_x[b] - anchor_x[a] - step)
+    weight = np.where(np.nan_to_num(jump, nan=0.0) > jump_limit, 0.0, weight)
+    return step, weight
+
+
+def _fill_anchor(anchor: np.ndarray, mask: np.ndarray, filled_confidence: float):
+    """Anchor depth (h, w) on the mask, where the anchor misses taken from the nearest anchored
+    pixel, and the per-pixel anchor confidence (h, w): 1 anchored, `filled_confidence` filled in."""
+    valid = np.isfinite(anchor) & mask
+    if not valid.any():
+        raise InputError("no part of the surface estimate falls inside a mask",
+                         "check that the cameras match the images")
+    depth = np.where(valid, anchor, 1.0)
+    nearest = ndimage.distance_transform_edt(~valid, return_distances=False, return_indices=True)
+    return depth[tuple(nearest)], np.where(valid, 1.0, filled_confidence)
+
+
+def _solve_depth(diff, weight, step, mu, target):
+    """argmin_x sum weight (diff x - step)^2 + sum mu (x - target)^2, by a sparse direct solve
+    (with a weak anchor CG would need thousands of iterations)."""
+    lhs = (diff.T @ sp.diags(weight) @ diff + sp.diags(mu)).tocsc()
+    return spsolve(lhs, diff.T @ (weight * step) + mu * target)
+
+
+def integrate_normals(normals_cam, mask, anchor, camera, anchor_weight,
+                      config: FitConfig = DEFAULT):
+    """A view's depth map from its normal map.
+
+    normals_cam (h, w, 3) unit camera-space normals, mask (h, w) bool, anchor (h, w) depth of the
+    current surface estimate (inf where it misses), camera the view's cameras.Camera (its w x h
+    is the mask's), anchor_weight the per-pixel weight of the anchor relative to one neighbour
+    equation. Returns depth (h, w) float64 (inf off the mask) and
+    confidence (h, w) in [0, 1], the cosine between the normal and the ray.
+    """
+    h, w = mask.shape
+    origins, rays = (r.reshape(-1, 3) for r in camera_rays(camera))
+    normals = normals_cam.reshape(-1, 3).astype(np.float64)
+    anchor_depth, anchor_conf = _fill_anchor(anchor, mask, config.filled_anchor_confidence)
+    anchor_x = _to_unknown(anchor_depth.reshape(-1), camera)
+    index = np.full(h * w, -1)
+    pixels = np.flatnonzero(mask)
+    index[pixels] = np.arange(len(pixels))
+    a, b = _pairs(mask)
+    step, weight = _pair_equations(normals, origins, rays,
+                                   np.where(mask.reshape(-1), anchor_x, np.nan), a, b, camera,
+                                   config)
+    n = len(pixels)
+    diff = sp.csr_matrix((np.concatenate([-np.ones(len(a)), np.ones(len(a))]),
+                          (np.concatenate([np.arange(len(a))] * 2),
+                           np.concatenate([index[a], index[b]]))), shape=(len(a), n))
+    mu = anchor_weight * anchor_conf.reshape(-1)[pixels]
+    x = _solve_depth(diff, weight, step, mu, anchor_x[pixels])
+    depth = np.full(h * w, np.inf)
+    depth[pixels] = x if camera.orthographic else np.exp(x)
+    cos = np.clip(-np.einsum("ij,ij->i", normals, rays) / np.linalg.norm(rays, axis=1), 0, 1)
+    return depth.reshape(h, w), np.where(mask.reshape(-1), cos, 0.0).reshape(h, w)
+
+
+def silhouette_scale(views, k, depth, distances, pixels, config: FitConfig = DEFAULT):
+    """Offset (scalar, applied by `shift_depth`) of view k's depth map (h, w) that best fits the
+    other views' silhouettes, and the misfit there (mean squared distance outside the other
+    cones, m^2), judged at pixels (s, 2) (row, col) of its mask. Integrated normals fix a view's
+    surface up to a scale about a perspective camera's centre (up to a shift along an
+    orthographic camera's axis); anchored to a hull that bulges towards the cameras it comes out
+    too near. Moving it moves its points across the other views' masks, and only the right
+    offset keeps them all inside: the offset minimising the misfit (a 1-D search) is taken."""
+    others = [j for j in range(views.n) if j != k]
+    if not others:
+        return 0.0, 0.0
+    offsets = np.linspace(-config.scale_range, config.scale_range, config.scale_steps)
+    camera = views.camera(k)
+    origins, rays = (r[pixels[:, 0], pixels[:, 1]] for r in camera_rays(camera))
+    sampled = depth[pixels[:, 0], pixels[:, 1]]
+    cam = origins + rays * sampled[:, None]
+    # Within a pixel of a cone counts as inside: the masks are only known to a pixel.
+    slack = pixels_to_metres(config.scale_slack_pixels, sampled, camera)
+    # All candidates in one call: (offsets, samples, 3) world points.
+    world = camera_to_world(shift_points(cam[None], offsets[:, None], camera), camera.c2w)
+    cones = silhouette_sdf(views.subset(others), world.reshape(-1, 3),
+                           distances[others]).reshape(len(offsets), -1)
+    penalties = np.mean(np.maximum(cones - slack[None], 0.0) ** 2, axis=1)
+    # Pushed deeper, a surface stays inside the cones until it leaves through the far side, so the
+    # penalty is flat beyond the right offset: take the smallest offset that reaches the minimum
+    # (within the silhouettes' pixel noise), i.e. the least push back that the masks demand.
+    near_best = penalties <= config.scale_tolerance * penalties.min() + 1e-12
+    return float(offsets[near_best].min()), float(penalties.min())
+
+
+def view_depths(views, vertices, faces, anchor_weights, distances, config: FitConfig = DEFAULT):
+    """Depth maps (n, h, w) and confidences (n, h, w) of all views, anchored to the mesh
+    (vertices, faces) and rescaled to the other views' silhouettes. Per view with a normal map,
+    the map is integrated with each of `anchor_weights` (tuple of floats, firmest first), and a
+    looser anchor's map replaces the one before only if it fits the other silhouettes with under
+    config.looser_margin of its misfit. Views without normals get the mesh's own depth at
+    config.no_normal_confidence. distances (n, h, w) from silhouette_distance."""
+    depths = np.full((views.n, views.h, views.w), np.inf)
+    conf = np.zeros((views.n, views.h, views.w))
+    rng = np.random.default_rng(config.sample_seed)
+    for k in range(views.n):
+        camera = views.camera(k)
+        anchor = rasterize(vertices, faces, camera).depth
+        anchor = anchor.astype(np.float64)
+        if views.has_normal[k]:
+            normals_cam = views.normal[k] @ views.c2w[k][:3, :3]
+            pixels = np.argwhere(views.mask[k])
+            pixels = pixels[rng.choice(len(pixels), min(len(pixels), config.scale_samples),
+                                       replace=False)]
+            best = np.inf
+            for i, weight in enumerate(anchor_weights):
+                depth, cos = integrate_normals(normals_cam, views.mask[k], anchor, camera, weight,
+                                               config)
+                offset, misfit = silhouette_scale(views, k, depth, distances, pixels, config)
+                # The firmest map is always taken (even if its misfit is infinite).
+                if i == 0 or misfit < config.looser_margin * best:
+                    best, depths[k], conf[k] = misfit, shift_depth(depth, offset, camera), cos
+        else:
+            hit = np.isfinite(anchor) & views.mask[k]
+            depths[k][hit], conf[k][hit] = anchor[hit], config.no_normal_confidence
+    return depths, conf

@@ -1,0 +1,1 @@
+"""UV unwrapping and texture baking (colour and tangent-space normal maps)."""

@@ -1,0 +1,130 @@
+"""Views with a 2D generator's faults (DESIGN.md; tests/fault_helpers.py): the engine's estimates
+recover the injected faults, and the reconstruction from faulty views stays near the clean one."""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from fault_helpers import Faults, inject
+from shape_helpers import ellipsoid, ellipsoid_error
+
+from meshformer_core.fit import appearance, coarse, config, engine, register
+from meshformer_core.geometry.mesh import Mesh
+from meshformer_core.geometry.meshops import shading_normals
+from meshformer_core.geometry.raster import rasterize
+from meshformer_core.render import render_view_set
+from meshformer_core.shared import layout
+from meshformer_core.geometry.cameras import rig, standard_rig
+from meshformer_core.texture import bake, uv
+
+
+def _blobs():
+    """Four overlapping ellipsoids: outlines with notches, which pin a view's offset."""
+    parts = [((0.3, 0.2, 0.2), (0, 0, 0)), ((0.12, 0.12, 0.25), (0.25, 0.1, 0.15)),
+             ((0.1, 0.25, 0.1), (-0.2, 0.1, -0.1)), ((0.15, 0.1, 0.1), (0.0, -0.25, 0.1))]
+    vertices, faces, count = [], [], 0
+    for axes, centre in parts:
+        v, f = ellipsoid(3, axes)
+        vertices.append(v + centre)
+        faces.append(f + count)
+        count += len(v)
+    return np.vstack(vertices), np.vstack(faces)
+
+
+def _registered(views):
+    distances = np.stack([coarse.silhouette_distance(m) for m in views.mask])
+    grid = coarse.grid_for_views(views, config.DEFAULT, distances)
+    return register.register_views(views, distances, grid, config.DEFAULT)
+
+
+@pytest.mark.parametrize("orthographic", [False, True])
+def test_corrected_camera_moves_the_image_as_injected(orthographic):
+    v, f = _blobs()
+    cameras = rig(layout.standard_cameras(), 128, 128, ortho_scale=1.2) if orthographic else \
+        standard_rig(128)
+    views = render_view_set(Mesh(v, f), cameras)
+    faulty, injected = inject(views, 3, Faults(drift=3.0, roll=2.0, mask_pixels=0))
+    for k in (1, 2):
+        moved = register.corrected_camera(views.camera(k), injected.offset[k],
+                                          np.radians(injected.roll[k]))
+        def silhouette(c2w):
+            return rasterize(v, f, replace(views.camera(k), c2w=c2w)).face_id >= 0
+        assert (silhouette(moved) ^ faulty.mask[k]).sum() < \
+            0.15 * (silhouette(views.c2w[k]) ^ faulty.mask[k]).sum()
+
+
+def test_registration_recovers_the_drift_and_leaves_clean_views_alone():
+    v, f = _blobs()
+    views = render_view_set(Mesh(v, f), standard_rig(160))
+    faulty, injected = inject(views, 3)  # every fault: drift, roll, fat/thin masks, blur
+    _, found = _registered(faulty)
+    error = np.linalg.norm(found.offset - injected.offset, axis=1)[1:]
+    assert error.mean() < 0.5 * np.linalg.norm(injected.offset, axis=1)[1:].mean()
+    assert np.all(found.misfit <= found.misfit_as_given)
+    _, clean = _registered(views)
+    assert np.all(clean.offset == 0) and np.all(clean.roll == 0)
+
+
+def test_gains_are_recovered_from_the_views_overlaps():
+    v, f = ellipsoid(4)
+    views = render_view_set(Mesh(v, f), standard_rig(128))
+    faulty, injected = inject(views, 3, Faults(drift=0.0, roll=0.0, mask_pixels=0))
+    found = appearance.estimate_gains(v, f, faulty, replace(config.DEFAULT, gain_floor=0.0))
+    truth = injected.gain / np.exp(np.log(injected.gain).mean(axis=0))
+    assert np.abs(found / truth - 1).max() < 0.005 < np.abs(truth - 1).max()
+    # The default floor shrinks every gain towards 1 by its width, and leaves clean views alone.
+    shrunk = appearance.estimate_gains(v, f, faulty, config.DEFAULT)
+    assert np.all(np.abs(np.log(shrunk)) <= np.maximum(np.abs(np.log(found)) - 0.035, 0) + 1e-9)
+    assert np.all(appearance.estimate_gains(v, f, views, config.DEFAULT) == 1.0)
+    corrected = appearance.remove_gains(faulty, found)
+    spread = [np.ptp([np.median(r[m], axis=0)[c] for r, m in zip(vs.rgb, vs.mask)])
+              for vs in (faulty, corrected) for c in range(3)]
+    assert max(spread[3:]) < 0.25 * max(spread[:3])
+
+
+def _map_error(mesh, normal_map, truth_fn):
+    """Mean angle (degrees) between the decoded map's normals and the true ones at the
+    vertices."""
+    decoded = bake.decode_normal_map(mesh.copy(normal_map=normal_map))
+    return np.degrees(np.arccos(np.clip(np.sum(decoded * truth_fn(mesh.vertices), 1), -1, 1))
+                      ).mean()
+
+
+def test_normal_map_only_adds_where_views_disagree(monkeypatch):
+    axes = np.array((0.45, 0.3, 0.25))
+    v, f = ellipsoid(4, axes)
+    views = render_view_set(Mesh(*ellipsoid(6, axes)), standard_rig(128))
+    faulty, _ = inject(views, 1, Faults(drift=0.0, roll=0.0, mask_pixels=0))
+    vertices, faces, uvs, _ = uv.unwrap(v, f)
+    mesh = Mesh(vertices, faces, uv=uvs)
+
+    def truth(p):
+        g = p / axes ** 2
+        return g / np.linalg.norm(g, axis=1, keepdims=True)
+
+    own = np.degrees(np.arccos(np.clip(np.sum(shading_normals(mesh) * truth(mesh.vertices), 1),
+                                       -1, 1))).mean()
+    clean = _map_error(mesh, bake.bake_normal_map(mesh, views, size=256), truth)
+    generated = _map_error(mesh, bake.bake_normal_map(mesh, faulty, size=256), truth)
+    assert clean < own  # clean views agree: the map adds their detail
+    # Disagreeing views (11 degrees of smooth error each): where two or more see a texel, the
+    # map keeps more of the geometry's normal than trusting the views would.
+    monkeypatch.setattr(bake, "MAP_AGREEMENT_DEG", np.inf)
+    trusting = _map_error(mesh, bake.bake_normal_map(mesh, faulty, size=256), truth)
+    assert generated < 0.85 * trusting
+
+
+def test_reconstruction_with_faults_stays_near_the_clean_one():
+    # 160 px: the faults are a generator's at 320 px but for the pixels (1.5 px drift, 1 px
+    # masks); the 11 degrees of smooth normal error then bend the ellipsoid by ~0.006 (its
+    # clean fit is within 0.0006, its hull 0.009).
+    v, f = ellipsoid(5)
+    views = render_view_set(Mesh(v, f), standard_rig(160))
+    faulty, _ = inject(views, 2)
+    clean_error = ellipsoid_error(engine.fit_geometry(views, config.FAST).vertices).mean()
+    result = engine.fit_geometry(faulty, config.FAST)
+    hull_error = ellipsoid_error(engine.hull_surface(faulty, config.FAST)[0]).mean()
+    assert clean_error < 0.001
+    assert ellipsoid_error(result.vertices).mean() < min(clean_error + 0.007, 0.8 * hull_error)
+    assert result.views is not None and result.views.n == views.n

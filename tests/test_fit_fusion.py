@@ -1,0 +1,76 @@
+import numpy as np
+
+from dataclasses import replace
+
+from shape_helpers import ellipsoid, ellipsoid_error, facing_views
+
+from meshformer_core.fit.coarse import grid_for_views, silhouette_distance, silhouette_sdf, visual_hull
+from meshformer_core.fit.config import DEFAULT
+from meshformer_core.fit.fusion import fuse, restore_coverage, uncovered_points
+from meshformer_core.fit.grid import band_grid, extract_surface
+from meshformer_core.geometry.cameras import standard_rig
+from meshformer_core.geometry.mesh import Mesh
+from meshformer_core.geometry.raster import rasterize
+from meshformer_core.render import render_view_set
+from meshformer_core.shared import layout
+
+MIN = DEFAULT.min_component
+
+
+def test_restore_coverage_grows_a_carved_part_back_inside_the_hull():
+    axes = np.array([0.45, 0.3, 0.25])
+    v, f = ellipsoid(4, axes=tuple(axes))
+    views = render_view_set(Mesh(v, f), standard_rig(96))
+    distances = np.stack([silhouette_distance(m) for m in views.mask])
+    grid = grid_for_views(views, replace(DEFAULT, coarse_resolution=32), distances)
+    sparse = band_grid(visual_hull(views, grid, distances), grid, factor=2, band=3)
+    points = sparse.lattice()
+    world = sparse.world(points)
+    hull_sdf = silhouette_sdf(views, world, distances)
+    q = world / axes
+    exact = (np.linalg.norm(q, axis=1) - 1.0) / np.linalg.norm(q / axes / np.linalg.norm(
+        q, axis=1, keepdims=True), axis=1)
+    # Fusion gone wrong: the tip beyond x = 0.38 carved off by two voxels' worth of SDF.
+    carved = np.where(world[:, 0] > 0.38, exact + 2 * sparse.grid.voxel_size, exact)
+    carved = np.maximum(carved, hull_sdf)
+
+    def uncovered(sdf):
+        vertices, faces = extract_surface(points, sdf, sparse, MIN)
+        return uncovered_points(views, world, vertices, faces, distances, hull_sdf,
+                                     sparse.grid.voxel_size)[0].sum()
+
+    restored, vertices, faces = restore_coverage(views, points, carved, hull_sdf, sparse,
+                                                      distances)
+    assert uncovered(carved) > 100 and uncovered(restored) < 0.05 * uncovered(carved)
+    assert np.all(restored >= hull_sdf) and np.all(restored <= carved)
+    error = ellipsoid_error(vertices)  # grown by whole voxels where a pixel asked for it
+    assert error.max() < 2.5 * sparse.grid.voxel_size and error.mean() < 0.25 * sparse.grid.voxel_size
+
+
+def _two_sided_plane_views(size=48):
+    """A zero-thickness square z = 0 (|x|, |y| < 0.3) seen from above and below (normals facing
+    each camera): ViewSet and its exact depth maps (2, h, w)."""
+    v = np.array([[-0.3, -0.3, 0], [0.3, -0.3, 0], [0.3, 0.3, 0], [-0.3, 0.3, 0]], float)
+    f = np.array([[0, 1, 2], [0, 2, 3]])
+    views = facing_views(Mesh(v, f), layout.orbit_cameras([0, 0], [89.0, -89.0]), size)
+    depths = [rasterize(v, f, views.camera(k)).depth for k in range(2)]
+    return views, np.stack(depths).astype(np.float64)
+
+
+def test_fuse_makes_a_wall_seen_from_both_sides_a_thin_slab():
+    views, depths = _two_sided_plane_views()
+    conf = np.where(np.isfinite(depths), 1.0, 0.0)
+    voxel = 0.01
+    z = voxel * np.arange(-3, 4)
+    points = np.stack([np.zeros_like(z), np.zeros_like(z), z], axis=1)
+    hull_sdf = np.full(len(points), -1.0)
+    thin = replace(DEFAULT, thin_voxels=2.0)
+    sdf = fuse(views, points, depths, conf, hull_sdf, 3 * voxel, thin)
+    half = 0.5 * thin.thin_voxels * voxel
+    # Inside the slab (|z| < half its thickness), outside beyond, on both sides alike.
+    near = np.abs(z) < 2.5 * voxel
+    np.testing.assert_allclose(sdf[near], np.abs(z[near]) - half, atol=1e-3)
+    assert np.all(sdf[~near] > 0)
+    # Without the thin model the two sides cancel: near the wall the SDF is only the prior's tilt.
+    flat = fuse(views, points, depths, conf, hull_sdf, 3 * voxel, replace(DEFAULT, thin_voxels=0))
+    assert np.all(np.abs(flat[near]) < 0.2 * half)
