@@ -18,28 +18,31 @@ __all__ = ("generate", "enhance", "reconstruct", "render_views", "JobError", "Ge
            "EnhanceOptions")
 
 
-def generate(objects=None, views=None, zero123pp=None, report=workflow.console_progress,
-             one_per_object=False, **options):
-    """Reconstruct `objects` (or the view-set folder `views`, or the Zero123++ grid images
-    `zero123pp=(rgb_path, normal_path)`) and import the result into the `MeshFormer` collection
-    of the current scene. Returns the new object (with `one_per_object`: the list of them, one
-    per object with a surface); timings are in `object["meshformer_timings"]`."""
+def generate(objects=None, views=None, generator=None, zero123pp=None,
+             report=workflow.console_progress, one_per_object=False, **options):
+    """Reconstruct `objects` (or the view-set folder `views`, or a multi-view generator's output
+    `generator=(layout, source[, normal_grid])`, e.g. `("wonder3d", "outputs/owl")`;
+    `zero123pp=(rgb_path, normal_path)` is `generator=("zero123pp", rgb_path, normal_path)`) and
+    import the result into the `MeshFormer` collection of the current scene. Returns the new
+    object (with `one_per_object`: the list of them, one per object with a surface); timings
+    are in `object["meshformer_timings"]`."""
+    generator = ("zero123pp", *zero123pp) if zero123pp else generator
     if one_per_object:
         steps = workflow.generate_each_steps(objects, GenerateOptions(**options))
     else:
-        steps = workflow.generate_steps(objects, GenerateOptions(**options), views, zero123pp)
+        steps = workflow.generate_steps(objects, GenerateOptions(**options), views, generator)
     result = workflow.run_blocking(steps, report)
     for obj in result.objects:
         obj["meshformer_timings"] = result.timings
     return result.objects if one_per_object else result.object
 
 
-def reconstruct(objects, out_dir, views=None, zero123pp=None, report=workflow.console_progress,
+def reconstruct(objects, out_dir, views=None, generator=None, report=workflow.console_progress,
                 **options):
     """Like `generate` but only writes the core's files (mesh.glb, mesh.obj, textures,
     report.json) into `out_dir`; nothing is imported. Returns the `Result` (outputs, timings)."""
     steps = workflow.reconstruct_steps(objects, out_dir, GenerateOptions(**options), views,
-                                       zero123pp)
+                                       generator)
     return workflow.run_blocking(steps, report)
 
 

@@ -67,6 +67,8 @@ def build_parser():
     parser.add_argument("--weights", default="", help="checkpoint of the network engines")
     parser.add_argument("--views", type=int, default=6, choices=layout.VIEW_COUNTS,
                         help="rendered views per input")
+    parser.add_argument("--camera", default="PERSPECTIVE", choices=("PERSPECTIVE", "ORTHOGRAPHIC"),
+                        help="projection of the rendered views")
     parser.add_argument("--resolution", type=int, default=320)
     parser.add_argument("--samples", type=int, default=16)
     parser.add_argument("--lighting", default="FLAT", choices=("FLAT", "SCENE"))
@@ -152,7 +154,7 @@ def reconstruct_one(path, out_dir, args):
     objects = load_objects(path, object_names, args.collection)
     return api.reconstruct(
         objects, out_dir, report=stage_printer(os.path.basename(path)), preset=args.preset,
-        engine=args.engine, weights=args.weights, view_count=args.views,
+        engine=args.engine, weights=args.weights, view_count=args.views, camera=args.camera,
         resolution=args.resolution, samples=args.samples, lighting=args.lighting,
         device=args.device, texture_size=args.texture_size, target_faces=args.target_faces,
         enhance=not args.no_enhance, enhance_strength=args.enhance_strength,

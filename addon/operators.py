@@ -184,7 +184,7 @@ class _RunsSteps:
 
 class MESHFORMER_OT_generate(_RunsSteps, bpy.types.Operator):
     """Reconstruct a textured mesh from views of the selection (or from the chosen view set or
-    Zero123++ images) and import it into collection MeshFormer"""
+    generator output) and import it into collection MeshFormer"""
 
     bl_idname = "meshformer.generate"
     bl_label = "MeshFormer Generate"
@@ -197,18 +197,14 @@ class MESHFORMER_OT_generate(_RunsSteps, bpy.types.Operator):
         settings = context.scene.meshformer
         source = settings.input_source
         views = bpy.path.abspath(settings.view_set_folder) if source == 'VIEW_SET' else None
-        zero123pp = (bpy.path.abspath(settings.zero123pp_rgb),
-                     bpy.path.abspath(settings.zero123pp_normal)) if source == 'ZERO123PP' else None
+        generator = settings.generator_input() if source == 'GENERATOR' else None
         if source == 'VIEW_SET' and not settings.view_set_folder:
             raise JobError("No view-set folder is chosen", "pick the folder in the panel")
-        if source == 'ZERO123PP' and not (settings.zero123pp_rgb and settings.zero123pp_normal):
-            raise JobError("Zero123++ input needs both grid images",
-                           "pick the RGB grid and the normal grid in the panel")
         objects = list(context.selected_objects) if source == 'SELECTED' else None
         if source == 'SELECTED' and settings.one_per_object:
             return workflow.generate_each_steps(objects, settings.generate_options(),
                                                 poll_timeout)
-        return workflow.generate_steps(objects, settings.generate_options(), views, zero123pp,
+        return workflow.generate_steps(objects, settings.generate_options(), views, generator,
                                        poll_timeout)
 
 

@@ -3,6 +3,7 @@ progress of the running job with thumbnails of its views, and the last result an
 
 import bpy
 
+from ..meshformer_core.shared import options as defaults
 from . import mesh_exchange, preferences, previews
 from .operators import (
     MESHFORMER_OT_cancel,
@@ -43,11 +44,21 @@ class MESHFORMER_PT_main(bpy.types.Panel):
             box.label(text=f"{len(context.selected_objects)} object(s) selected")
             box.prop(settings, "views")
             box.prop(settings, "one_per_object")
+            box.prop(settings, "camera")
         elif settings.input_source == 'VIEW_SET':
             box.prop(settings, "view_set_folder")
         else:
-            box.prop(settings, "zero123pp_rgb")
-            box.prop(settings, "zero123pp_normal")
+            box.prop(settings, "generator_layout")
+            files = defaults.LAYOUT_FILES[settings.generator_layout]
+            if files.folder:
+                box.prop(settings, "generator_folder")
+            else:
+                box.prop(settings, "generator_colour")
+                if files.normals != "none":
+                    box.prop(settings, "generator_normals", text="Normal Grid"
+                             + (" (optional)" if files.normals == "optional" else ""))
+            if files.orthographic:
+                box.prop(settings, "generator_ortho_scale")
 
         box = layout.box()
         box.label(text="Render")

@@ -39,6 +39,9 @@ from .runner import JobError
 # first ball, which carries the whole family's surface).
 GEOMETRY_TYPES = {'MESH', 'CURVE', 'SURFACE', 'META', 'FONT'}
 LIGHTING = ("FLAT", "SCENE")
+# PERSPECTIVE: the standard 30 degree views; ORTHOGRAPHIC: the projection of orthographic
+# generators (Wonder3D, Era3D, ...), framed by layout.ortho_framing, from the same directions.
+CAMERA_MODELS = ("PERSPECTIVE", "ORTHOGRAPHIC")
 NO_MATERIAL_COLOUR = (0.8, 0.8, 0.8, 1.0)  # Blender's look of a surface without a material
 
 
@@ -49,6 +52,19 @@ class RenderOptions:
     lighting: str = "FLAT"  # FLAT: unlit base colour; SCENE: the scene's lights and world
     device: str = "CPU"  # CPU, or GPU as set up in Cycles' preferences
     view_count: int = 6  # one of layout.VIEW_COUNTS
+    camera: str = "PERSPECTIVE"  # one of CAMERA_MODELS: the views' projection
+
+    def __post_init__(self):
+        """Refuse settings no render can honour (JobError), before anything is rendered."""
+        if self.view_count not in layout.VIEW_COUNTS:
+            raise JobError(f"Views must be one of {', '.join(map(str, layout.VIEW_COUNTS))} "
+                           f"(got {self.view_count})", "choose 6, 12 or 24 views")
+        if self.camera not in CAMERA_MODELS:
+            raise JobError(f"Unknown camera {self.camera!r}",
+                           f"use one of {', '.join(CAMERA_MODELS)}")
+        if self.lighting not in LIGHTING:
+            raise JobError(f"Unknown lighting {self.lighting!r}",
+                           f"use one of {', '.join(LIGHTING)}")
 
 
 @dataclass
@@ -287,10 +303,15 @@ class _TemporaryScene:
                 copy.matrix_world = light.evaluated_get(depsgraph).matrix_world.copy()
                 self._link(copy)
 
-    def add_camera(self, c2w, fov_x, clip_start, clip_end):
+    def add_camera(self, c2w, clip_start, clip_end, fov_x=None, ortho_scale=None):
+        """A camera at `c2w` (4x4 nested lists): perspective with horizontal field of view
+        `fov_x` (radians), or orthographic `ortho_scale` world units wide."""
         data = bpy.data.cameras.new("MeshFormer camera")
         data.sensor_fit = 'HORIZONTAL'
-        data.angle_x = fov_x
+        if ortho_scale is None:
+            data.angle_x = fov_x
+        else:
+            data.type, data.ortho_scale = 'ORTHO', ortho_scale
         data.clip_start, data.clip_end = clip_start, clip_end
         self.names["cameras"].append(data.name)
         camera = bpy.data.objects.new("MeshFormer camera", data)
@@ -391,9 +412,10 @@ def render_steps(objects, folder, options=None, sources=None):
         copies = [temporary._get("objects", name) for name in temporary.names["objects"]]
         centre, radius = bounding_sphere(copies)
         distance = layout.framing(radius)
-        fov_x = math.radians(layout.FOV_DEG)
+        projection = {"ortho_scale": layout.ortho_framing(radius)} \
+            if options.camera == "ORTHOGRAPHIC" else {"fov_x": math.radians(layout.FOV_DEG)}
         for c2w in layout.view_cameras(options.view_count, distance, tuple(centre)):
-            temporary.add_camera(c2w, fov_x, 0.25 * radius, distance + 4.0 * radius)
+            temporary.add_camera(c2w, 0.25 * radius, distance + 4.0 * radius, **projection)
         if options.lighting == "SCENE":
             temporary.add_light_copies(user_scene, depsgraph)
             temporary.scene.world = user_scene.world
@@ -415,8 +437,10 @@ def render_steps(objects, folder, options=None, sources=None):
         scene = temporary.scene
         scene.view_layers[0].update()
         cameras = temporary.cameras()
+        intrinsics = {"camera_model": "ORTHOGRAPHIC", "ortho_scale": cameras[0].data.ortho_scale} \
+            if options.camera == "ORTHOGRAPHIC" else {"camera_angle_x": cameras[0].data.angle_x}
         transforms = {
-            "camera_angle_x": cameras[0].data.angle_x,
+            **intrinsics,
             "w": options.resolution, "h": options.resolution,
             "normal_space": "world",
             "normal_encoding": "n*0.5+0.5",

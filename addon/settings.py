@@ -10,8 +10,12 @@ INPUT_SOURCES = (
     ('SELECTED', "Selected Objects", "Render views of the selected objects: meshes, curves, "
      "text, metaballs, surfaces and instances of them, as they look now"),
     ('VIEW_SET', "View Set Folder", "A folder with transforms.json (DESIGN.md's format)"),
-    ('ZERO123PP', "Zero123++ Images", "A Zero123++ v1.2 RGB grid and normal grid"),
+    ('GENERATOR', "Generator Output", "The output files of a multi-view generator: "
+     + ", ".join(files.title for files in defaults.LAYOUT_FILES.values())),
 )
+LAYOUT_ITEMS = tuple((name, files.title, f"{files.title}'s own output "
+                      + ("folder" if files.folder else "images"))
+                     for name, files in defaults.LAYOUT_FILES.items())
 
 
 class MeshFormerSettings(bpy.types.PropertyGroup):
@@ -20,12 +24,24 @@ class MeshFormerSettings(bpy.types.PropertyGroup):
     view_set_folder: bpy.props.StringProperty(
         name="View Set", subtype='DIR_PATH',
         description="Folder with transforms.json and its images (RGB, optional normal maps)")
-    zero123pp_rgb: bpy.props.StringProperty(
-        name="RGB Grid", subtype='FILE_PATH',
-        description="Zero123++ v1.2 colour output: one 640x960 image of 3 x 2 views")
-    zero123pp_normal: bpy.props.StringProperty(
+    generator_layout: bpy.props.EnumProperty(
+        name="Generator", items=LAYOUT_ITEMS, default="zero123pp",
+        description="Which generator wrote the files: its views, cameras and normal maps are "
+                    "read in its own convention (docs/ARCHITECTURE.md, 'Generator layouts')")
+    generator_folder: bpy.props.StringProperty(
+        name="Scene Folder", subtype='DIR_PATH',
+        description="The generator's output folder of one object (e.g. Wonder3D's "
+                    "outputs/cropsize-192-cfg1.0/owl)")
+    generator_colour: bpy.props.StringProperty(
+        name="Colour Grid", subtype='FILE_PATH',
+        description="The generator's image of all colour views in one grid")
+    generator_normals: bpy.props.StringProperty(
         name="Normal Grid", subtype='FILE_PATH',
-        description="Zero123++ v1.2 normal output for the same six views")
+        description="The generator's image of all normal views in the same grid")
+    generator_ortho_scale: bpy.props.FloatProperty(
+        name="Ortho Scale", default=0.0, min=0.0, soft_max=4.0,
+        description="World units across one orthographic view; 0: the generator's own "
+                    "(e.g. 256 / crop_size for Wonder3D)")
     views: bpy.props.EnumProperty(
         name="Views", default='6',
         description="How many views of the selection are rendered; more views see more of "
@@ -33,6 +49,12 @@ class MeshFormerSettings(bpy.types.PropertyGroup):
         items=(('6', "6", "The paper's layout (Zero123++ v1.2): six views around the object"),
                ('12', "12", "Six more, between them and higher and lower"),
                ('24', "24", "Twelve more again, on three rings; for open and hollow shapes")))
+    camera: bpy.props.EnumProperty(
+        name="Camera", default='PERSPECTIVE',
+        description="Projection of the rendered views",
+        items=(('PERSPECTIVE', "Perspective", "30 degree field of view, as Zero123++ renders"),
+               ('ORTHOGRAPHIC', "Orthographic", "Parallel views, as Wonder3D, Era3D and other "
+                "orthographic generators render; no foreshortening of deep objects")))
 
     resolution: bpy.props.IntProperty(name="Resolution", default=defaults.RESOLUTION, min=32,
                                       soft_max=1024,
@@ -103,8 +125,18 @@ class MeshFormerSettings(bpy.types.PropertyGroup):
             resolution=self.resolution, samples=self.samples, lighting=self.lighting,
             preset=self.preset, engine=self.engine, texture_size=int(self.texture_size),
             enhance=self.enhance, enhance_strength=self.enhance_strength,
-            pack_images=self.pack_images, view_count=int(self.views), hide_source=self.hide_source,
-            preview=True)
+            pack_images=self.pack_images, view_count=int(self.views), camera=self.camera,
+            hide_source=self.hide_source, preview=True)
+
+    def generator_input(self):
+        """The chosen generator output as a workflow.GeneratorInput (absolute paths; the
+        normal grid left out when none is picked)."""
+        files = defaults.LAYOUT_FILES[self.generator_layout]
+        picked = [self.generator_folder] if files.folder else \
+            [self.generator_colour, self.generator_normals if files.normals != "none" else ""]
+        return workflow.GeneratorInput(
+            self.generator_layout, tuple(bpy.path.abspath(path) for path in picked if path),
+            self.generator_ortho_scale if files.orthographic else 0.0)
 
     def enhance_options(self):
         return workflow.EnhanceOptions(

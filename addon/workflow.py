@@ -27,7 +27,7 @@ from dataclasses import dataclass, field
 
 import bpy
 
-from ..meshformer_core.shared import layout, protocol
+from ..meshformer_core.shared import protocol
 from ..meshformer_core.shared import options as defaults
 from . import importer, mesh_exchange, preferences, previews
 from .render import FrozenSource, RenderOptions, check_renderable, render_steps
@@ -55,6 +55,7 @@ class GenerateOptions:
     samples: int = defaults.SAMPLES
     lighting: str = "FLAT"
     view_count: int = 6  # rendered views for object input: one of layout.VIEW_COUNTS
+    camera: str = "PERSPECTIVE"  # rendered views' projection: PERSPECTIVE or ORTHOGRAPHIC
     preset: str = defaults.DEFAULT_PRESET
     engine: str = defaults.DEFAULT_ENGINE
     texture_size: int = defaults.TEXTURE_SIZE
@@ -85,6 +86,61 @@ class EnhanceOptions:
     python: str = ""
     job_folder: str = ""
     device: str = ""
+
+
+@dataclass(frozen=True)
+class GeneratorInput:
+    """A multi-view generator's own output files, read by the core's `--layout` import.
+
+    layout: one of `defaults.LAYOUTS`; sources: absolute paths, the scene folder (folder
+    layouts) or the colour grid image [and the normal grid image]; ortho_scale: world units
+    across a view, overriding the layout's (orthographic layouts; 0: the layout's own)."""
+    layout: str
+    sources: tuple
+    ortho_scale: float = 0.0
+
+    @classmethod
+    def of(cls, value):
+        """A GeneratorInput from itself or from a tuple (layout, source, [normal grid])."""
+        if value is None or isinstance(value, cls):
+            return value
+        layout_name, *sources = value
+        return cls(layout_name, tuple(os.path.abspath(source) for source in sources))
+
+    def check(self):
+        """JobError unless the layout is known and its files are there."""
+        files = defaults.LAYOUT_FILES.get(self.layout)
+        if files is None:
+            raise JobError(f"Unknown generator layout {self.layout!r}",
+                           f"use one of {', '.join(defaults.LAYOUTS)}")
+        sources = self.sources
+        if files.folder:
+            wanted, what = (1,), "its scene folder"
+        elif files.normals == "required":
+            wanted, what = (2,), "the colour grid image and the normal grid image"
+        elif files.normals == "optional":
+            wanted, what = (1, 2), "the colour grid image (the normal grid image is optional)"
+        else:
+            wanted, what = (1,), "its colour image"
+        if len(sources) not in wanted:
+            raise JobError(f"{files.title} output needs {what} (got {len(sources)} path(s))",
+                           "pick them in the panel")
+        for source in sources:
+            exists = os.path.isdir(source) if files.folder else os.path.isfile(source)
+            if not exists:
+                raise JobError(f"{files.title} output: {source} is not "
+                               f"{'a folder' if files.folder else 'a file'}",
+                               "pick the generator's own output "
+                               f"{'folder' if files.folder else 'images'}")
+        if self.ortho_scale < 0 or (self.ortho_scale and not files.orthographic):
+            raise JobError(f"Ortho scale {self.ortho_scale} does not apply to {files.title}",
+                           "set it to 0 (the layout's own), or a positive width for an "
+                           "orthographic layout")
+
+    def args(self):
+        """The core's reconstruct arguments that read these files."""
+        scale = ["--ortho-scale", f"{self.ortho_scale:g}"] if self.ortho_scale else []
+        return [*self.sources, "--layout", self.layout, *scale]
 
 
 @dataclass
@@ -168,13 +224,11 @@ def _release_job_folder(job, keep):
 
 
 def _render_options(options):
-    if options.view_count not in layout.VIEW_COUNTS:
-        raise JobError(f"Views must be one of {', '.join(map(str, layout.VIEW_COUNTS))} (got "
-                       f"{options.view_count})", "choose 6, 12 or 24 views")
     return RenderOptions(resolution=options.resolution, samples=options.samples,
                          lighting=getattr(options, "lighting", "FLAT"),
                          device=options.device or preferences.render_device(),
-                         view_count=options.view_count)
+                         view_count=options.view_count,
+                         camera=getattr(options, "camera", "PERSPECTIVE"))
 
 
 def _scaled(steps, stage, start, share):
@@ -205,13 +259,11 @@ def _core_args(threads, command, *args):
                                                                "jsonl"]
 
 
-def _reconstruct_args(options, views_dir, out_dir, zero123pp):
-    args = [views_dir] if views_dir else []
+def _reconstruct_args(options, views_dir, out_dir, generator):
+    args = [views_dir] if views_dir else generator.args()
     args += ["-o", out_dir, "--preset", options.preset, "--engine", options.engine,
              "--texture-size", str(options.texture_size),
              "--enhance-strength", f"{options.enhance_strength:.4f}"]
-    if zero123pp:
-        args += ["--zero123pp", *zero123pp]
     if not options.enhance:
         args.append("--no-enhance")
     if options.engine != "fit":
@@ -244,17 +296,21 @@ def check_options(options, python):
                        f"set it to 0 or to {defaults.MIN_TARGET_FACES} or more")
 
 
-def reconstruct_steps(objects=None, out_dir=None, options=None, views=None, zero123pp=None,
+def reconstruct_steps(objects=None, out_dir=None, options=None, views=None, generator=None,
                       poll_timeout=0.25, log_path=None):
-    """Render `objects` (or take the view-set folder `views`, or the Zero123++ grid images
-    `zero123pp` = (rgb, normal)) and run `meshformer reconstruct` into `out_dir`. Returns the
-    step generator; its result is a `Result` with object None and, when views were rendered,
-    `outputs["source_centre"]`, the world bounding-box centre of what was rendered."""
+    """Render `objects` (or take the view-set folder `views`, or a generator's output files
+    `generator`: a GeneratorInput or a tuple (layout, source, [normal grid])) and run
+    `meshformer reconstruct` into `out_dir`. Returns the step generator; its result is a
+    `Result` with object None and, when views were rendered, `outputs["source_centre"]`, the
+    world bounding-box centre of what was rendered."""
     options = options or GenerateOptions()
+    generator = GeneratorInput.of(generator)
     process_python = resolve_interpreter(options.python or preferences.core_python())
     check_options(options, process_python)
     names = None
-    if views is None and zero123pp is None:
+    if generator is not None:
+        generator.check()
+    elif views is None:
         names = [obj.name for obj in check_renderable(objects)]
         render_options = _render_options(options)
     out_dir = os.path.abspath(out_dir)
@@ -284,7 +340,7 @@ def reconstruct_steps(objects=None, out_dir=None, options=None, views=None, zero
                 timings["render"] = time.perf_counter() - started
                 previews.show_views(views_dir, rendered.transforms)
             process = CoreProcess(process_python,
-                                  _reconstruct_args(options, views_dir, out_dir, zero123pp),
+                                  _reconstruct_args(options, views_dir, out_dir, generator),
                                   log_path)
             started = time.perf_counter()
             outputs = yield from _core_steps(process, GENERATE_SHARES["render"],
@@ -300,12 +356,12 @@ def reconstruct_steps(objects=None, out_dir=None, options=None, views=None, zero
     return steps()
 
 
-def result_name(objects, views=None, zero123pp=None):
+def result_name(objects, views=None, generator=None):
     if objects:
         active = bpy.context.view_layer.objects.active
         source = active if active in objects else objects[0]
         return f"{source.name}_meshformer"
-    folder = views or zero123pp[0]
+    folder = views or generator.sources[0]
     return f"{os.path.splitext(os.path.basename(os.path.normpath(folder)))[0]}_meshformer"
 
 
@@ -346,7 +402,7 @@ def hide_objects(names, scene_name):
             obj.hide_set(True, view_layer=view_layer)
 
 
-def generate_steps(objects=None, options=None, views=None, zero123pp=None, poll_timeout=0.25):
+def generate_steps(objects=None, options=None, views=None, generator=None, poll_timeout=0.25):
     """Generate: reconstruct into a new job folder, then import the result into the scene that
     was active when it started (whatever is active when it ends), its origin at the source's
     bounding-box centre, and hide the source (option `hide_source`). Returns the step
@@ -354,16 +410,20 @@ def generate_steps(objects=None, options=None, views=None, zero123pp=None, poll_
     report.json. The job folder is removed at the end unless the images stay external (then
     they live in its `out` folder)."""
     options = options or GenerateOptions()
-    if views is None and zero123pp is None:
+    generator = GeneratorInput.of(generator)
+    rendered = views is None and generator is None
+    if rendered:
         objects = check_renderable(objects)
-    sources = [obj.name for obj in objects or []] if views is None and zero123pp is None else []
-    name = result_name(objects, views, zero123pp)
+    elif generator is not None:
+        generator.check()
+    sources = [obj.name for obj in objects or []] if rendered else []
+    name = result_name(objects if rendered else None, views, generator)
     scene_name = bpy.context.scene.name
     python = resolve_interpreter(options.python or preferences.core_python())
     job, log_path = _new_job_folder(options.job_folder)
     out_dir = os.path.join(job, "out")
     try:
-        reconstruct = reconstruct_steps(objects, out_dir, options, views, zero123pp,
+        reconstruct = reconstruct_steps(objects, out_dir, options, views, generator,
                                         poll_timeout, log_path)
     except JobError:
         shutil.rmtree(job, ignore_errors=True)

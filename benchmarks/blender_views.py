@@ -9,7 +9,7 @@ way) with a Principled BSDF fed by an Image Texture or a Color Attribute, and re
 the add-on's `render_views` at 320x320 (unlit base colour, world normals, alpha).
 
 With --orthographic, the views of an orthographic generator instead (issue 14): six Blender
-cameras of type 'ORTHO', ortho_scale ORTHO_SCALE, elevation 0, azimuths ORTHO_AZIMUTHS_DEG,
+cameras of type 'ORTHO', ortho_scale layout.ORTHO_SCALE, elevation 0, azimuths ORTHO_AZIMUTHS_DEG,
 camera-space normals (Cycles' Vector Transform to camera space, whose +Z looks away from the
 viewer: Z flipped into Blender's camera frame), rendered by Cycles as emission passes of the
 object's base colour and normal (unlit, no compositor).
@@ -32,7 +32,6 @@ from batch import load_addon_api  # noqa: E402  (the checkout as the add-on pack
 
 from meshformer_core.shared import layout  # noqa: E402  (stdlib only)
 
-ORTHO_SCALE = 1.35  # view width in world units for the radius-0.5 normalisation
 ORTHO_AZIMUTHS_DEG = (0.0, 45.0, 90.0, 180.0, 270.0, 315.0)
 
 
@@ -118,7 +117,7 @@ def render_orthographic(obj, out_dir: str, resolution: int, samples: int) -> Non
     cameras = []
     for c2w in layout.orbit_cameras(ORTHO_AZIMUTHS_DEG, [0.0] * len(ORTHO_AZIMUTHS_DEG)):
         data = bpy.data.cameras.new("ortho")
-        data.type, data.ortho_scale, data.sensor_fit = 'ORTHO', ORTHO_SCALE, 'HORIZONTAL'
+        data.type, data.ortho_scale, data.sensor_fit = 'ORTHO', layout.ORTHO_SCALE, 'HORIZONTAL'
         data.clip_start, data.clip_end = 0.1, 10.0
         camera = bpy.data.objects.new("ortho", data)
         camera.matrix_world = Matrix(c2w)
@@ -135,7 +134,7 @@ def render_orthographic(obj, out_dir: str, resolution: int, samples: int) -> Non
             scene.render.filepath = os.path.join(out_dir, f"{prefix}_{index:02d}.png")
             bpy.ops.render.render(write_still=True)
     transforms = {
-        "camera_model": "ORTHOGRAPHIC", "ortho_scale": ORTHO_SCALE,
+        "camera_model": "ORTHOGRAPHIC", "ortho_scale": layout.ORTHO_SCALE,
         "w": resolution, "h": resolution, "normal_space": "camera",
         "normal_encoding": "n*0.5+0.5",
         "frames": [{"file_path": f"rgb_{i:02d}.png", "normal_path": f"normal_{i:02d}.png",

@@ -16,6 +16,9 @@ FOV_DEG = 30.0
 DISTANCE = 2.0
 # The object fits in a sphere of this radius around the look-at point at DISTANCE.
 OBJECT_RADIUS = 0.5
+# World units across an orthographic view of that object: the width orthographic generators
+# frame it with (Wonder3D's 256 / 192 = 1.33, Era3D's 512 / 420 = 1.22), with a margin.
+ORTHO_SCALE = 1.35
 
 
 def _normalize(v):
@@ -93,6 +96,12 @@ def framing(radius):
     """Camera distance that frames a bounding sphere of `radius` the way the standard
     layout frames a radius-0.5 object at distance 2.0 (same 30 degree field of view)."""
     return DISTANCE * radius / OBJECT_RADIUS
+
+
+def ortho_framing(radius):
+    """Orthographic view width (world units) that frames a bounding sphere of `radius` the way
+    ORTHO_SCALE frames a radius-0.5 object."""
+    return ORTHO_SCALE * radius / OBJECT_RADIUS
 
 
 def evaluation_cameras(distance=DISTANCE):

@@ -6,6 +6,8 @@ Views are rendered at `RESOLUTION` pixels square with `SAMPLES` Cycles samples; 
 textures are `TEXTURE_SIZE` texels square.
 """
 
+from dataclasses import dataclass
+
 PRESETS = ("fast", "default", "high")
 """Names of the fit engine's presets (fit/config.py holds what each one sets)."""
 
@@ -33,9 +35,32 @@ TEXTURE_SIZE = 1024
 TEXTURE_SIZES = (256, 512, 1024, 2048, 4096)
 """The texture sizes offered in the add-on."""
 
-LAYOUTS = ("wonder3d", "era3d", "unique3d", "mv-adapter", "zero123pp")
-"""The generators' output layouts that `--layout` reads (formats/layouts.py holds each one's
-convention)."""
+@dataclass(frozen=True)
+class LayoutFiles:
+    """What one generator layout's import reads, for the CLI's help and the add-on's pickers
+    (formats/layouts.py holds the whole convention; a test keeps the two in step)."""
+
+    title: str
+    """The generator's name as its authors write it."""
+    folder: bool
+    """True: one scene folder holds every view; False: grid images, colour [and normals]."""
+    normals: str
+    """Grid layouts: "required", "optional" or "none", the normal grid image."""
+    orthographic: bool
+    """True: orthographic views, whose width `--ortho-scale` may override."""
+
+
+LAYOUT_FILES = {
+    "wonder3d": LayoutFiles("Wonder3D", folder=True, normals="required", orthographic=True),
+    "era3d": LayoutFiles("Era3D", folder=True, normals="required", orthographic=True),
+    "unique3d": LayoutFiles("Unique3D", folder=False, normals="optional", orthographic=True),
+    "mv-adapter": LayoutFiles("MV-Adapter", folder=False, normals="none", orthographic=True),
+    "zero123pp": LayoutFiles("Zero123++ v1.2", folder=False, normals="required",
+                             orthographic=False),
+}
+
+LAYOUTS = tuple(LAYOUT_FILES)
+"""The generators' output layouts that `--layout` reads."""
 
 TRANSFORMS_FILE = "transforms.json"
 """The view set's camera file, NeRF/Blender convention (DESIGN.md)."""

@@ -2,6 +2,7 @@ import math
 
 import bpy
 import numpy as np
+import pytest
 
 from conftest import add_suzanne
 from views_util import load_view_set, pixel_view_directions, project, world_vertices
@@ -61,29 +62,36 @@ def _user_scene():
     return suzanne
 
 
-def test_six_views_of_suzanne(api, tmp_path):
+@pytest.mark.parametrize("camera", ["PERSPECTIVE", "ORTHOGRAPHIC"])
+def test_six_views_of_suzanne(api, tmp_path, camera):
     suzanne = _user_scene()
     before = _scene_state()
     folder = tmp_path / "views"
-    api.render_views([suzanne], str(folder), resolution=RESOLUTION, samples=4)
+    api.render_views([suzanne], str(folder), resolution=RESOLUTION, samples=4, camera=camera)
     assert _scene_state() == before
 
     transforms, frames = load_view_set(str(folder))
     assert len(frames) == 6
     assert (transforms["w"], transforms["h"]) == (RESOLUTION, RESOLUTION)
     assert transforms["normal_space"] == "world"
-    fov_x = transforms["camera_angle_x"]
-    assert math.isclose(fov_x, math.radians(30.0), rel_tol=1e-6)
     vertices = world_vertices(suzanne)
     centre = (vertices.min(axis=0) + vertices.max(axis=0)) / 2
+    radius = np.linalg.norm(vertices - centre, axis=1).max()
+    if camera == "ORTHOGRAPHIC":
+        # Framed as orthographic generators frame the radius-0.5 object: 1.35 units across.
+        assert transforms["camera_model"] == "ORTHOGRAPHIC"
+        assert math.isclose(transforms["ortho_scale"], 2.7 * radius, rel_tol=1e-5)
+        assert "camera_angle_x" not in transforms
+    else:
+        assert "camera_model" not in transforms
+        assert math.isclose(transforms["camera_angle_x"], math.radians(30.0), rel_tol=1e-6)
     for frame in frames:
         mask, c2w = frame["mask"], frame["c2w"]
         # Framed like the standard layout: distance 4 x the bounding sphere's radius.
-        radius = np.linalg.norm(vertices - centre, axis=1).max()
         assert math.isclose(np.linalg.norm(c2w[:3, 3] - centre), 4 * radius, rel_tol=1e-5)
         # The mask covers the object and the matrices are the cameras': every vertex projects
         # inside the image, onto the mask (within one pixel).
-        xy, depth = project(vertices, c2w, fov_x, RESOLUTION, RESOLUTION)
+        xy, depth = project(vertices, c2w, transforms)
         assert (depth > 0).all()
         assert ((xy > 0) & (xy < RESOLUTION)).all()
         grown = mask.copy()
@@ -104,7 +112,7 @@ def test_six_views_of_suzanne(api, tmp_path):
         normal = frame["normal"][inside]
         length_error = np.abs(np.linalg.norm(normal, axis=1) - 1)
         assert np.median(length_error) < 0.005 and np.quantile(length_error, 0.9) < 0.05
-        towards_camera = -pixel_view_directions(c2w, fov_x, RESOLUTION, RESOLUTION)[inside]
+        towards_camera = -pixel_view_directions(c2w, transforms)[inside]
         cosine = (normal * towards_camera).sum(axis=1)
         assert 0.6 < cosine.mean() < 0.85
         assert (cosine > 0).mean() > 0.97

@@ -58,11 +58,11 @@ def test_a_selection_without_surfaces_is_refused_with_what_it_holds(render):
         render.check_renderable([])
 
 
-def _covered(frames, fov_x, points):
+def _covered(frames, transforms, points):
     """Share of `points` (world) that project onto the mask, over all views."""
     hits = []
     for frame in frames:
-        xy, depth = project(points, frame["c2w"], fov_x, RESOLUTION, RESOLUTION)
+        xy, depth = project(points, frame["c2w"], transforms)
         assert (depth > 0).all() and ((xy >= 0) & (xy < RESOLUTION)).all()
         columns, rows = np.floor(xy).astype(int).T
         hits.append(frame["mask"][rows, columns])
@@ -83,10 +83,10 @@ def test_instances_render_where_they_are(api, tmp_path):
     # cubes on the plane's line.
     pieces = np.array([[1.0, 2.0, 0.5], [1.8, 2.0, 0.5],
                        [0.5, 0.0, 0.0], [0.5, 0.0, 1.0], [0.5, 0.0, 2.0]])
-    assert _covered(frames, transforms["camera_angle_x"], pieces) > 0.95
+    assert _covered(frames, transforms, pieces) > 0.95
     # Nothing where no piece is: halfway between the cubes on the line.
     gaps = np.array([[0.5, 0.0, 0.5], [0.5, 0.0, 1.5]])
-    assert _covered(frames, transforms["camera_angle_x"], gaps) < 0.6
+    assert _covered(frames, transforms, gaps) < 0.6
 
 
 def test_particle_instances_are_rendered_without_their_hidden_emitter(api, tmp_path):

@@ -33,20 +33,29 @@ def load_view_set(folder):
     return transforms, frames
 
 
-def project(points, c2w, fov_x, w, h):
-    """docs/ARCHITECTURE.md's pixel convention: (x, y) image coordinates and depth."""
+def project(points, c2w, transforms):
+    """docs/ARCHITECTURE.md's pixel convention: (x, y) image coordinates and depth of world
+    points (n, 3) in the camera `c2w` of a view set with `transforms` (its PERSPECTIVE
+    `camera_angle_x` or its ORTHOGRAPHIC `ortho_scale`, and `w`, `h`)."""
+    w, h = transforms["w"], transforms["h"]
     world_to_camera = np.linalg.inv(c2w)
     camera = points @ world_to_camera[:3, :3].T + world_to_camera[:3, 3]
-    focal = (w / 2) / math.tan(fov_x / 2)
     depth = -camera[:, 2]
-    x = w / 2 + focal * camera[:, 0] / depth
-    y = h / 2 - focal * camera[:, 1] / depth
+    if transforms.get("camera_model") == "ORTHOGRAPHIC":
+        scale, divisor = w / transforms["ortho_scale"], 1.0
+    else:
+        scale, divisor = (w / 2) / math.tan(transforms["camera_angle_x"] / 2), depth
+    x = w / 2 + scale * camera[:, 0] / divisor
+    y = h / 2 - scale * camera[:, 1] / divisor
     return np.stack([x, y], axis=1), depth
 
 
-def pixel_view_directions(c2w, fov_x, w, h):
-    """(h, w, 3) unit world directions from the camera through each pixel centre."""
-    focal = (w / 2) / math.tan(fov_x / 2)
+def pixel_view_directions(c2w, transforms):
+    """(h, w, 3) unit world directions along which each pixel centre sees (see `project`)."""
+    w, h = transforms["w"], transforms["h"]
+    if transforms.get("camera_model") == "ORTHOGRAPHIC":
+        return np.broadcast_to(-np.asarray(c2w)[:3, 2], (h, w, 3))
+    focal = (w / 2) / math.tan(transforms["camera_angle_x"] / 2)
     j, i = np.meshgrid(np.arange(w) + 0.5, np.arange(h) + 0.5)
     camera = np.stack([(j - w / 2) / focal, -(i - h / 2) / focal, -np.ones_like(j)], axis=-1)
     world = camera @ c2w[:3, :3].T
