@@ -16,6 +16,7 @@ object's base colour and normal (unlit, no compositor).
 """
 
 import argparse
+import importlib
 import json
 import os
 import sys
@@ -28,7 +29,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, os.path.join(ROOT, "scripts"))
 sys.path.insert(0, ROOT)
 
-from batch import load_addon_api  # noqa: E402  (the checkout as the add-on package)
+from batch import checkout_batch  # noqa: E402  (scripts/batch.py: the checkout as the add-on)
 
 from meshformer_core.shared import layout  # noqa: E402  (stdlib only)
 
@@ -154,7 +155,8 @@ def main(argv=None) -> None:
     parser.add_argument("--orthographic", action="store_true")
     args = parser.parse_args(argv)
     bpy.ops.wm.read_factory_settings(use_empty=True)
-    api = load_addon_api()
+    checkout_batch()
+    api = importlib.import_module("meshformer.addon.api")
     with np.load(args.gt_path) as archive:
         data = {key: archive[key] for key in archive.files}
     obj = build_object(data)
