@@ -104,13 +104,19 @@ def mesh_from_glb(path, name, centre=None):
     return mesh, centre
 
 
+def is_result_collection(name):
+    """Whether a collection called `name` is a scene's `MeshFormer` collection (or a copy that
+    Blender renamed `MeshFormer.001`, ...)."""
+    suffix = name[len(COLLECTION_NAME) + 1:]
+    return name == COLLECTION_NAME or (name.startswith(COLLECTION_NAME + ".") and suffix.isdigit())
+
+
 def result_collection(scene):
     """The scene's own `MeshFormer` collection (a child of its master collection named
     MeshFormer, or MeshFormer.001 and so on when another scene holds the first), made when
     missing, so that results never show up in a scene other than their job's."""
     for child in scene.collection.children:
-        if child.name == COLLECTION_NAME or (child.name.startswith(COLLECTION_NAME + ".")
-                                             and child.name[len(COLLECTION_NAME) + 1:].isdigit()):
+        if is_result_collection(child.name):
             return child
     collection = bpy.data.collections.new(COLLECTION_NAME)
     scene.collection.children.link(collection)

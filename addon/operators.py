@@ -18,7 +18,7 @@ import json
 import bpy
 from bpy.app.handlers import persistent
 
-from . import preferences, previews, workflow
+from . import importer, preferences, previews, workflow
 from .runner import JobError, Progress
 
 TIMER_SECONDS = 0.1
@@ -82,6 +82,19 @@ def _on_file_load(*_args):
     stop_active_job()
 
 
+def keep_partial_results(before, label):
+    """After a job that ended early (cancelled, or failed on a later object of a one-per-object
+    run): the results it already imported (objects in a MeshFormer collection that are not in
+    `before`, a set of object names) stay, and get an undo step of their own, so that Ctrl+Z
+    takes back what the job imported since the artist's last step, and nothing of the artist's.
+    Returns their names (sorted)."""
+    kept = sorted(obj.name for obj in bpy.data.objects if obj.name not in before and any(
+        importer.is_result_collection(collection.name) for collection in obj.users_collection))
+    if kept:
+        bpy.ops.ed.undo_push(message=f"{label} (stopped: {len(kept)} result(s) kept)")
+    return kept
+
+
 def _show_finished(context, result):
     status = context.window_manager.meshformer_status
     names = ", ".join(obj.name for obj in result.objects) or result.object.name
@@ -127,6 +140,7 @@ class _RunsSteps:
             return {'CANCELLED'}
         stop_active_job()
         previews.clear()
+        self._objects_before = set(bpy.data.objects.keys())
         timer = context.window_manager.event_timer_add(TIMER_SECONDS, window=context.window)
         _active.update(steps=steps, timer=timer, window_manager=context.window_manager)
         status.running, status.cancel_requested = True, False
@@ -143,7 +157,7 @@ class _RunsSteps:
         if escape or status.cancel_requested:
             stop_active_job()
             _redraw(context)
-            self.report({'WARNING'}, "MeshFormer: cancelled")
+            self.report({'WARNING'}, "MeshFormer: cancelled" + self._kept_note())
             return {'CANCELLED'}
         if event.type == 'Z' and (event.ctrl or event.oskey) and event.value == 'PRESS':
             self.report({'WARNING'}, "MeshFormer: Undo waits until the job ends (or Cancel it)")
@@ -159,7 +173,7 @@ class _RunsSteps:
         except JobError as error:
             _active["steps"] = None
             stop_active_job()
-            self.report({'ERROR'}, report_text(error))
+            self.report({'ERROR'}, report_text(error) + self._kept_note())
             return {'CANCELLED'}
         except Exception as error:  # a bug: the job is dropped, Blender goes on
             stop_active_job()
@@ -167,6 +181,10 @@ class _RunsSteps:
             raise
         _redraw(context)
         return {'RUNNING_MODAL'}
+
+    def _kept_note(self):
+        kept = keep_partial_results(self._objects_before, self.bl_label)
+        return f" ({len(kept)} finished result(s) kept: {', '.join(kept)})" if kept else ""
 
     def cancel(self, context):
         """Blender ends the operator (window closed, file loaded): stop the job."""

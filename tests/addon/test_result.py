@@ -137,6 +137,29 @@ def test_one_result_per_object(addon, job_folder, replay_core):
     assert second.hide_get() and first.hide_get()
 
 
+def test_a_one_per_object_run_stopped_midway_keeps_its_results_in_one_undo_step(
+        addon, job_folder, replay_core):
+    """Cancel (or a failure) on the second object of a one-per-object run: the first result
+    stays, with an undo step of its own that takes it back and nothing else."""
+    workflow, operators = _module("workflow"), _module("operators")
+    first, second = _sphere(name="First"), _sphere(location=(-2, 0, 0), name="Second")
+    bpy.ops.ed.undo_push(message="before Generate")
+    before = set(bpy.data.objects.keys())
+    bpy.ops.mesh.primitive_cube_add(location=(5, 0, 0))  # the artist's own step before the run
+    bpy.ops.ed.undo_push(message="Add Cube")  # (the UI pushes it; background Blender does not)
+    steps = workflow.generate_each_steps(
+        [first, second], workflow.GenerateOptions(resolution=32, samples=1), poll_timeout=0.0)
+    while not next(steps).message.startswith("Second:"):
+        pass
+    steps.close()  # what Cancel does
+    assert operators.keep_partial_results(before, "MeshFormer Generate") == ["First_meshformer"]
+    assert "Second_meshformer" not in bpy.data.objects
+    bpy.ops.ed.undo()
+    assert "First_meshformer" not in bpy.data.objects
+    assert {"First", "Second", "Cube"} <= set(bpy.data.objects.keys())
+    assert operators.keep_partial_results(set(bpy.data.objects.keys()), "MeshFormer Generate") == []
+
+
 def test_thumbnails_of_the_rendered_views_and_a_picture_of_the_result(addon, job_folder, replay_core):
     previews = _module("previews")
     _sphere().select_set(True)
