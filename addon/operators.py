@@ -7,7 +7,8 @@ in the status bar, and Cancel (or Esc with the mouse over the MeshFormer sidebar
 bar; elsewhere Esc does what it always does) closes the generator, which kills the core and
 removes the job folder. Blender calls `cancel()` when it ends a modal operator itself (the window
 closes, a file is opened), and `load_pre` / `load_post` handlers stop any job still running, so
-the add-on can never stay "running". Ctrl+Z is held back while a job runs (an undo would reload the data
+the add-on can never stay "running". Saving the file while the views render (`save_pre`) stops
+the job, so that its temporary scene and materials are never saved. Ctrl+Z is held back while a job runs (an undo would reload the data
 the job works on). In background (`blender -b`, the `bpy` module), where timers never fire,
 `invoke` falls back to `execute`, which runs the same generator blocking and prints progress.
 Both push one undo step on success.
@@ -18,7 +19,7 @@ import json
 import bpy
 from bpy.app.handlers import persistent
 
-from . import importer, preferences, previews, workflow
+from . import importer, preferences, previews, render, workflow
 from .runner import JobError, Progress
 
 TIMER_SECONDS = 0.1
@@ -93,6 +94,23 @@ def keep_partial_results(before, label):
     if kept:
         bpy.ops.ed.undo_push(message=f"{label} (stopped: {len(kept)} result(s) kept)")
     return kept
+
+
+SAVED_MID_RENDER = ("Stopped: the file was saved while the job's views rendered (so that it was "
+                    "saved as you left it); run it again")
+
+
+@persistent
+def _on_file_save(*_args):
+    """save_pre: a job in its render stage has a temporary scene in the file (and Enhance the
+    mesh's materials swapped for emission ones): stop it, which removes all of that, so that the
+    file is saved exactly as the artist left it. Saving while the core runs keeps the job."""
+    if _active["steps"] is None or not render.render_in_progress():
+        return
+    stop_active_job()
+    for wm in bpy.data.window_managers:
+        wm.meshformer_status.last_result = SAVED_MID_RENDER
+    print(f"MeshFormer: {SAVED_MID_RENDER}")
 
 
 def _show_finished(context, result):
@@ -304,6 +322,7 @@ CLASSES = (MESHFORMER_OT_generate, MESHFORMER_OT_enhance_selected, MESHFORMER_OT
 def register():
     bpy.app.handlers.load_pre.append(_on_file_load)
     bpy.app.handlers.load_post.append(_on_file_load)
+    bpy.app.handlers.save_pre.append(_on_file_save)
     bpy.types.STATUSBAR_HT_header.append(draw_status_bar)
     bpy.types.VIEW3D_MT_object.append(draw_object_menu)
 
@@ -312,6 +331,8 @@ def unregister():
     stop_active_job()
     bpy.types.VIEW3D_MT_object.remove(draw_object_menu)
     bpy.types.STATUSBAR_HT_header.remove(draw_status_bar)
-    for handlers in (bpy.app.handlers.load_pre, bpy.app.handlers.load_post):
-        if _on_file_load in handlers:
-            handlers.remove(_on_file_load)
+    for handlers, handler in ((bpy.app.handlers.load_pre, _on_file_load),
+                              (bpy.app.handlers.load_post, _on_file_load),
+                              (bpy.app.handlers.save_pre, _on_file_save)):
+        if handler in handlers:
+            handlers.remove(handler)

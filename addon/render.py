@@ -43,6 +43,7 @@ LIGHTING = ("FLAT", "SCENE")
 # generators (Wonder3D, Era3D, ...), framed by layout.ortho_framing, from the same directions.
 CAMERA_MODELS = ("PERSPECTIVE", "ORTHOGRAPHIC")
 NO_MATERIAL_COLOUR = (0.8, 0.8, 0.8, 1.0)  # Blender's look of a surface without a material
+TEMPORARY_SCENE = "MeshFormer render"  # the render's own scene (Blender may add ".001")
 
 
 @dataclass
@@ -220,7 +221,7 @@ class _TemporaryScene:
 
     def __init__(self, options):
         self.had_render_result = any(image.type == 'RENDER_RESULT' for image in bpy.data.images)
-        scene = bpy.data.scenes.new("MeshFormer render")
+        scene = bpy.data.scenes.new(TEMPORARY_SCENE)
         self.scene_name = scene.name
         self.names = {"objects": [], "meshes": [], "cameras": [], "materials": []}
         self.camera_names = []
@@ -453,6 +454,11 @@ def render_steps(objects, folder, options=None, sources=None):
     with open(os.path.join(folder, "transforms.json"), "w") as stream:
         json.dump(transforms, stream, indent=2)
     return RenderedViews(transforms, tuple(float(c) for c in centre), radius)
+
+
+def render_in_progress():
+    """Whether a render's temporary scene exists (a render is between two of its steps)."""
+    return any(scene.name.split(".")[0] == TEMPORARY_SCENE for scene in bpy.data.scenes)
 
 
 def check_renderable(objects):

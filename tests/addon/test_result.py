@@ -209,6 +209,32 @@ def test_a_stranded_run_is_stopped_when_a_file_is_loaded(addon, job_folder, fake
     assert jobs_left(job_folder) == []
 
 
+def test_saving_while_the_views_render_stops_the_job_and_saves_the_file_as_it_was(
+        addon, job_folder, tmp_path):
+    """Ctrl+S between two rendered images: the job stops (its temporary scene, cameras and
+    materials removed first) and says so; the saved file holds only the artist's data."""
+    workflow, operators = _module("workflow"), _module("operators")
+    _sphere(name="Ball")
+    scenes = [scene.name for scene in bpy.data.scenes]
+    steps = workflow.generate_steps([bpy.data.objects["Ball"]], workflow.GenerateOptions(
+        resolution=32, samples=1), poll_timeout=0.0)
+    assert next(steps).stage == "render"
+    assert len(bpy.data.scenes) == len(scenes) + 1  # the render's own scene
+    operators._active.update(steps=steps)
+    status = bpy.context.window_manager.meshformer_status
+    status.running = True
+    path = str(tmp_path / "saved.blend")
+    bpy.ops.wm.save_as_mainfile(filepath=path, copy=True)
+    assert operators._active["steps"] is None and not status.running
+    assert status.last_result.startswith("Stopped: the file was saved while")
+    assert [scene.name for scene in bpy.data.scenes] == scenes
+    assert jobs_left(job_folder) == []
+    with bpy.data.libraries.load(path) as (saved, _):
+        assert list(saved.scenes) == scenes
+        assert not [name for name in saved.cameras if name.startswith("MeshFormer")]
+        assert not [name for name in saved.materials if name.startswith("MeshFormer")]
+
+
 def test_escape_cancels_only_over_the_panel_or_the_status_bar(addon):
     operators = _module("operators")
     sidebar, status_bar = (1500, 100, 300, 800), (0, 0, 1800, 24)
