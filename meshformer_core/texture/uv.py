@@ -27,7 +27,11 @@ BOUNDARY_FRACTION = 0.6
 def _options(surface_area: float):
     """xatlas chart and pack options for a mesh of `surface_area`, packing for a 1024 map."""
     chart = xatlas.ChartOptions()
-    chart.max_iterations = 1  # xatlas' default; more iterations cost seconds, change little
+    # No chart-growing iterations after the first growth: on the crumpled regions of an open
+    # shell's fit the default single iteration took 16-19 s for 20k faces (thousands of tiny
+    # charts), none takes 0.8 s there; on closed meshes 0.4-0.5 s instead of 0.7-1.8 s, with
+    # about 15% more charts at the same atlas utilisation (docs/decisions.md, "Seventh session").
+    chart.max_iterations = 0
     chart.max_boundary_length = BOUNDARY_FRACTION * float(np.sqrt(surface_area))
     pack = xatlas.PackOptions()
     pack.resolution = ATLAS_RESOLUTION
