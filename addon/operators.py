@@ -8,8 +8,8 @@ bar; elsewhere Esc does what it always does) closes the generator, which kills t
 removes the job folder. Blender calls `cancel()` when it ends a modal operator itself (the window
 closes, a file is opened), and `load_pre` / `load_post` handlers stop any job still running, so
 the add-on can never stay "running". Saving the file while the views render (`save_pre`) stops
-the job, so that its temporary scene and materials are never saved. Ctrl+Z is held back while a job runs (an undo would reload the data
-the job works on). In background (`blender -b`, the `bpy` module), where timers never fire,
+the job, so that its temporary scene and materials are never saved. Ctrl+Z is held back while a
+job runs (an undo would reload the data the job works on). In background (`blender -b`, the `bpy` module), where timers never fire,
 `invoke` falls back to `execute`, which runs the same generator blocking and prints progress.
 Both push one undo step on success.
 """

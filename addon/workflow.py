@@ -113,7 +113,6 @@ class GeneratorInput:
         if files is None:
             raise JobError(f"Unknown generator layout {self.layout!r}",
                            f"use one of {', '.join(defaults.LAYOUTS)}")
-        sources = self.sources
         if files.folder:
             wanted, what = (1,), "its scene folder"
         elif files.normals == "required":
@@ -122,10 +121,10 @@ class GeneratorInput:
             wanted, what = (1, 2), "the colour grid image (the normal grid image is optional)"
         else:
             wanted, what = (1,), "its colour image"
-        if len(sources) not in wanted:
-            raise JobError(f"{files.title} output needs {what} (got {len(sources)} path(s))",
+        if len(self.sources) not in wanted:
+            raise JobError(f"{files.title} output needs {what} (got {len(self.sources)} path(s))",
                            "pick them in the panel")
-        for source in sources:
+        for source in self.sources:
             exists = os.path.isdir(source) if files.folder else os.path.isfile(source)
             if not exists:
                 raise JobError(f"{files.title} output: {source} is not "
@@ -414,10 +413,7 @@ def generate_steps(objects=None, options=None, views=None, generator=None, poll_
     rendered = views is None and generator is None
     if rendered:
         objects = check_renderable(objects)
-    elif generator is not None:
-        generator.check()
     sources = [obj.name for obj in objects or []] if rendered else []
-    name = result_name(objects if rendered else None, views, generator)
     scene_name = bpy.context.scene.name
     python = resolve_interpreter(options.python or preferences.core_python())
     job, log_path = _new_job_folder(options.job_folder)
@@ -428,6 +424,7 @@ def generate_steps(objects=None, options=None, views=None, generator=None, poll_
     except JobError:
         shutil.rmtree(job, ignore_errors=True)
         raise
+    name = result_name(objects if rendered else None, views, generator)  # inputs checked now
 
     def steps():
         succeeded = False

@@ -35,10 +35,11 @@ TEXTURE_SIZE = 1024
 TEXTURE_SIZES = (256, 512, 1024, 2048, 4096)
 """The texture sizes offered in the add-on."""
 
+
 @dataclass(frozen=True)
 class LayoutFiles:
-    """What one generator layout's import reads, for the CLI's help and the add-on's pickers
-    (formats/layouts.py holds the whole convention; a test keeps the two in step)."""
+    """What one generator layout's import reads, for the add-on's pickers and its checks before
+    a run (formats/layouts.py holds the whole convention; a test keeps the two in step)."""
 
     title: str
     """The generator's name as its authors write it."""
