@@ -52,7 +52,7 @@ def parse_shard(text):
 
 def build_parser():
     from ..meshformer_core.shared import layout
-    from . import workflow
+    from . import render, workflow
 
     parser = argparse.ArgumentParser(prog="batch.py", description=__doc__.splitlines()[0])
     parser.add_argument("--input", required=True, help="folder of mesh files and .blend files")
@@ -67,11 +67,11 @@ def build_parser():
     parser.add_argument("--weights", default="", help="checkpoint of the network engines")
     parser.add_argument("--views", type=int, default=6, choices=layout.VIEW_COUNTS,
                         help="rendered views per input")
-    parser.add_argument("--camera", default="PERSPECTIVE", choices=("PERSPECTIVE", "ORTHOGRAPHIC"),
+    parser.add_argument("--camera", default="PERSPECTIVE", choices=render.CAMERA_MODELS,
                         help="projection of the rendered views")
     parser.add_argument("--resolution", type=int, default=320)
     parser.add_argument("--samples", type=int, default=16)
-    parser.add_argument("--lighting", default="FLAT", choices=("FLAT", "SCENE"))
+    parser.add_argument("--lighting", default="FLAT", choices=render.LIGHTING)
     parser.add_argument("--device", default="CPU", choices=("CPU", "GPU"),
                         help="Cycles render device (GPU as set up in Cycles' preferences)")
     parser.add_argument("--texture-size", type=int, default=1024)

@@ -5,6 +5,7 @@ import numpy as np
 import trimesh
 from scipy.spatial import Delaunay, cKDTree
 
+from meshformer_core.geometry import decimate as decimation
 from meshformer_core.geometry.decimate import SourceNormals, decimate
 from meshformer_core.geometry.mesh import Mesh, face_normals
 from meshformer_core.metrics import sample_surface
@@ -105,3 +106,52 @@ def test_source_normals_are_the_nearest_surface_points_normals():
     points = directions * rng.uniform(0.45, 0.55, (500, 1))
     got = normals(points)
     assert np.degrees(np.arccos(np.clip(np.sum(got * directions, axis=1), -1, 1))).max() < 2.0
+
+
+def test_the_edge_cache_gives_what_a_fresh_solve_gives_after_collapses():
+    # One round's collapses by hand: the cache must hand back, for every edge of the collapsed
+    # mesh, the errors a fresh solve gives, recomputing only the edges at the kept vertices.
+    sphere = trimesh.creation.icosphere(subdivisions=3)
+    vertices, faces = 0.5 * np.asarray(sphere.vertices), np.asarray(sphere.faces)
+    quadrics, features, creases = decimation._initial_quadrics(vertices, faces)
+    cache = decimation._EdgeCache()
+    pairs, _, _ = decimation._edges(faces, len(vertices))
+    cache.errors(quadrics, vertices, pairs)
+    chosen = decimation._local_minima(pairs, np.arange(len(pairs), dtype=np.float64), faces,
+                                      len(vertices))[:20]
+    keep, gone = pairs[chosen, 0], pairs[chosen, 1]
+    vertices = vertices.copy()
+    vertices[keep] = 0.5 * (vertices[keep] + vertices[gone])
+    quadrics[keep] += quadrics[gone]
+    remap = np.arange(len(vertices))
+    remap[gone] = keep
+    vertices, faces, quadrics, _, _, index = decimation._compact(vertices, remap[faces], quadrics,
+                                                                 features, creases)
+    changed = np.zeros(len(remap), dtype=bool)
+    changed[keep] = changed[gone] = True
+    cache.renumber(changed, index)
+    pairs, _, _ = decimation._edges(faces, len(vertices))
+    reused = np.isin(pairs[:, 0] * len(vertices) + pairs[:, 1], cache.keys).mean()
+    assert 0.5 < reused < 1.0
+    for got, fresh in zip(cache.errors(quadrics, vertices, pairs),
+                          decimation._edge_errors(quadrics, vertices, pairs)):
+        np.testing.assert_array_equal(got, fresh)
+
+
+def test_closest_points_on_triangles_match_a_dense_search():
+    rng = np.random.default_rng(5)
+    a, b, c = rng.normal(size=(3, 300, 3))
+    points = rng.normal(size=(300, 3))
+    bary, d2 = decimation._closest_on_triangles(points, a, b, c)
+    # Every triangle sampled on a fine barycentric lattice: none of its samples is nearer.
+    steps = np.linspace(0, 1, 41)
+    u, v = np.meshgrid(steps, steps)
+    inside = u + v <= 1
+    lattice = np.column_stack([1 - u[inside] - v[inside], u[inside], v[inside]])
+    samples = np.einsum("sk,tkc->tsc", lattice, np.stack([a, b, c], axis=1))
+    dense = ((samples - points[:, None]) ** 2).sum(axis=2).min(axis=1)
+    closest = bary[:, :1] * a + bary[:, 1:2] * b + bary[:, 2:] * c
+    np.testing.assert_allclose(((closest - points) ** 2).sum(axis=1), d2, atol=1e-12)
+    assert (bary >= -1e-12).all() and np.allclose(bary.sum(axis=1), 1.0)
+    assert (d2 <= dense + 1e-12).all()
+    assert (dense - d2 < 0.01 * (1 + dense)).all()  # the lattice's resolution

@@ -136,6 +136,20 @@ def test_whole_boxes_and_scanline_spans_give_the_same_image(monkeypatch, subdivi
         np.testing.assert_array_equal(other.bary, default.bary)
 
 
+@pytest.mark.parametrize("orthographic", [False, True])
+def test_coverage_is_the_rasters_hit_mask(orthographic):
+    # A torus seen at a slant: its hole, its outline and the pixels where it covers itself.
+    torus = trimesh.creation.torus(major_radius=0.35, minor_radius=0.12, major_sections=48,
+                                   minor_sections=24)
+    c2w = np.array(layout.standard_cameras()[0])
+    camera = Camera(c2w, 96, 80, ortho_scale=1.2) if orthographic else \
+        Camera(c2w, 96, 80, fov_x=math.radians(30))
+    covered = raster.coverage(torus.vertices, torus.faces, camera)
+    hit = raster.rasterize(torus.vertices, torus.faces, camera).face_id >= 0
+    assert 1000 < hit.sum() < hit.size - 1000  # outline and background both in the image
+    np.testing.assert_array_equal(covered, hit)
+
+
 def test_100k_faces_at_320_pixels_rasterise_in_under_half_a_second():
     s = trimesh.creation.uv_sphere(radius=0.5, count=[158, 158])  # ~100k faces
     v, f = np.asarray(s.vertices), np.asarray(s.faces)

@@ -12,7 +12,7 @@ import numpy as np
 from meshformer_core.fit.config import DEFAULT, FitConfig
 from meshformer_core.fit.grid import SparseGrid, extract_surface
 from meshformer_core.geometry.cameras import project
-from meshformer_core.geometry.raster import rasterize
+from meshformer_core.geometry.raster import coverage
 
 
 def _pixels(views, k, world_points):
@@ -84,7 +84,7 @@ def uncovered_points(views, world_points, vertices, faces, distances, hull_sdf, 
     block_size = config.coverage_block
     blocks_x = -(-views.w // block_size)
     for k in range(views.n) if indices is None else indices:
-        covered = rasterize(vertices, faces, views.camera(k)).face_id >= 0
+        covered = coverage(vertices, faces, views.camera(k))
         uncovered = views.mask[k] & ~covered & (distances[k] < -config.coverage_inset)
         if not uncovered.any():
             continue

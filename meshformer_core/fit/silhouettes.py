@@ -16,7 +16,7 @@ from meshformer_core.fit.config import DEFAULT, FitConfig
 from meshformer_core.geometry.cameras import directions_to_camera, pixels_to_metres, project
 from meshformer_core.geometry.mesh import vertex_normals
 from meshformer_core.geometry.meshops import graph_laplacian
-from meshformer_core.geometry.raster import rasterize
+from meshformer_core.geometry.raster import coverage
 from meshformer_core.geometry.sampling import sample_bilinear
 
 
@@ -25,7 +25,7 @@ def contour_shifts(vertices, faces, normals, views, k, mask_distance, config: Fi
     that put the vertices on the mesh's rendered outline onto the mask's outline (mask_distance
     (h, w) from silhouette_distance), and on (n,) bool, the vertices they apply to."""
     camera = views.camera(k)
-    covered = rasterize(vertices, faces, camera).face_id >= 0
+    covered = coverage(vertices, faces, camera)
     xy, depth = project(vertices, camera)
     mesh_px = sample_bilinear(silhouette_distance(covered), xy)
     mask_px = sample_bilinear(mask_distance, xy)

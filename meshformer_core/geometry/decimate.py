@@ -131,10 +131,11 @@ def _initial_quadrics(vertices, faces):
     return quadrics, pairs[faces_on != 2], pairs[feature & (faces_on == 2)]
 
 
-def _placement(quadrics, vertices, pairs, allowed):
-    """Positions (e, 3, 3) to try for collapsing edges pairs (e, 2), cheapest first among those
-    of the optimal point, end a and end b that allowed (e, 3) permits, and their errors (e, 3)
-    (inf for the positions not permitted)."""
+def _edge_errors(quadrics, vertices, pairs):
+    """For collapsing edges pairs (e, 2): the quadric's optimal point (e, 3), the errors (e, 3)
+    of the optimal point, end a and end b, and near (e,) bool, whether the optimal point lies
+    within REACH edge lengths of the edge's midpoint. They depend on the two ends' quadrics and
+    positions only, so `_EdgeCache` keeps them across rounds."""
     q = quadrics[pairs[:, 0]] + quadrics[pairs[:, 1]]
     a, b = q[:, :3, :3], q[:, :3, 3]
     mid = 0.5 * (vertices[pairs[:, 0]] + vertices[pairs[:, 1]])
@@ -149,8 +150,51 @@ def _placement(quadrics, vertices, pairs, allowed):
     # On rough surfaces the planes can meet far from the edge; such a point is no placement.
     length = np.linalg.norm(vertices[pairs[:, 1]] - vertices[pairs[:, 0]], axis=1)
     near = np.linalg.norm(optimal - mid, axis=1) <= REACH * length
+    return optimal, np.maximum(np.einsum("eki,eij,ekj->ek", h, q, h), 0.0), near
+
+
+class _EdgeCache:
+    """`_edge_errors` of the edges of the last round, carried into the next: a collapse changes
+    only its kept vertex (position and quadric), so only the edges at kept vertices need solving
+    again (most of a round's edges touch none)."""
+
+    def __init__(self):
+        self.keys = np.zeros(0, dtype=np.int64)  # a * count + b of the cached edges, sorted
+
+    def errors(self, quadrics, vertices, pairs):
+        """`_edge_errors` of pairs (e, 2) (sorted by a * count + b, as `_edges` gives them)."""
+        count = len(vertices)
+        keys = pairs[:, 0] * count + pairs[:, 1]
+        slot = np.minimum(np.searchsorted(self.keys, keys), max(len(self.keys) - 1, 0))
+        hit = (self.keys[slot] == keys) if len(self.keys) else np.zeros(len(keys), dtype=bool)
+        optimal, cost = np.zeros((len(pairs), 3)), np.zeros((len(pairs), 3))
+        near = np.zeros(len(pairs), dtype=bool)
+        if hit.any():
+            optimal[hit], cost[hit], near[hit] = (x[slot[hit]] for x in self.cached)
+        miss = np.flatnonzero(~hit)
+        optimal[miss], cost[miss], near[miss] = _edge_errors(quadrics, vertices, pairs[miss])
+        self.keys, self.pairs, self.cached = keys, pairs, (optimal, cost, near)
+        return optimal, cost, near
+
+    def renumber(self, changed, index):
+        """After a round: drop the edges at vertices changed (n,) bool (moved or merged), and
+        renumber the rest through index (n,) (-1 = dropped; it keeps the order of the rest)."""
+        pairs = self.pairs
+        kept = ~changed[pairs[:, 0]] & ~changed[pairs[:, 1]]
+        kept &= (index[pairs[:, 0]] >= 0) & (index[pairs[:, 1]] >= 0)
+        count = int(index.max()) + 1
+        self.keys = index[pairs[kept, 0]] * count + index[pairs[kept, 1]]
+        self.cached = tuple(x[kept] for x in self.cached)
+
+
+def _placement(errors, vertices, pairs, allowed):
+    """Positions (e, 3, 3) to try for collapsing edges pairs (e, 2), cheapest first among those
+    of the optimal point, end a and end b that allowed (e, 3) permits, and their errors (e, 3)
+    (inf for the positions not permitted); errors is `_edge_errors` of the pairs."""
+    optimal, raw, near = errors
+    options = np.stack([optimal, vertices[pairs[:, 0]], vertices[pairs[:, 1]]], axis=1)
     allowed = allowed & np.column_stack([near, np.ones((len(near), 2), dtype=bool)])
-    cost = np.where(allowed, np.maximum(np.einsum("eki,eij,ekj->ek", h, q, h), 0.0), np.inf)
+    cost = np.where(allowed, raw, np.inf)
     order = np.argsort(cost, axis=1, kind="stable")
     return (np.take_along_axis(options, order[..., None], axis=1),
             np.take_along_axis(cost, order, axis=1))
@@ -169,12 +213,27 @@ def _local_minima(pairs, rank, faces, count) -> np.ndarray:
                           (rank == around[pairs[:, 1]]))
 
 
-def _claim(pairs, faces, count) -> np.ndarray:
+def _vertex_faces(faces: np.ndarray, count: int):
+    """The faces around each vertex, compressed: start (count + 1,) int64 and face (3m,) int64,
+    vertex v's faces being face[start[v]:start[v + 1]]."""
+    start = np.zeros(count + 1, dtype=np.int64)
+    np.cumsum(np.bincount(faces.reshape(-1), minlength=count), out=start[1:])
+    return start, np.argsort(faces.reshape(-1), kind="stable") // 3
+
+
+def _faces_around(vertex_ids: np.ndarray, incidence) -> np.ndarray:
+    """Sorted unique indices of the faces around any of vertex_ids (k,), through incidence
+    (`_vertex_faces`)."""
+    start, face = incidence
+    counts = start[vertex_ids + 1] - start[vertex_ids]
+    first = np.repeat(start[vertex_ids] - (np.cumsum(counts) - counts), counts)
+    return np.unique(face[first + np.arange(counts.sum())])
+
+
+def _claim(pairs, faces, incidence, count) -> np.ndarray:
     """(count,) bool: the vertices of every face around the ends of edges pairs (k, 2)."""
-    ends = np.zeros(count, dtype=bool)
-    ends[pairs.reshape(-1)] = True
     claimed = np.zeros(count, dtype=bool)
-    claimed[faces[ends[faces].any(axis=1)].reshape(-1)] = True
+    claimed[faces[_faces_around(pairs.reshape(-1), incidence)].reshape(-1)] = True
     return claimed
 
 
@@ -193,9 +252,11 @@ def _link_ok(pairs, faces_on, faces, count) -> np.ndarray:
     return (common == faces_on) & (faces_on <= 2) & ~interior_joins_boundaries
 
 
-def _unflipped(chosen_pairs, positions, vertices, faces, bound) -> np.ndarray:
+def _unflipped(chosen_pairs, positions, vertices, faces, incidence, bound) -> np.ndarray:
     """(c,) bool: no face around chosen edge c turns by more than arccos(bound[c]) when both ends
-    move to positions[c] (faces on the edge itself vanish and are not checked)."""
+    move to positions[c] (faces on the edge itself vanish and are not checked); incidence is
+    `_vertex_faces` of faces."""
+    faces = faces[_faces_around(chosen_pairs.reshape(-1), incidence)]
     collapse = np.full(len(vertices), -1)
     collapse[chosen_pairs[:, 0]] = np.arange(len(chosen_pairs))
     collapse[chosen_pairs[:, 1]] = np.arange(len(chosen_pairs))
@@ -229,14 +290,14 @@ def _remap_edges(edges: np.ndarray, index: np.ndarray) -> np.ndarray:
 
 def _compact(vertices, faces, quadrics, outline, creases):
     """Drop faces with a repeated vertex and vertices no face uses; the outline and crease edges
-    (k, 2) follow."""
+    (k, 2) follow. Returns them and index (n,), each old vertex's new number (-1: dropped)."""
     f = faces[(faces[:, 0] != faces[:, 1]) & (faces[:, 1] != faces[:, 2]) &
               (faces[:, 2] != faces[:, 0])]
     used = np.zeros(len(vertices), dtype=bool)
     used[f.reshape(-1)] = True
     index = np.where(used, np.cumsum(used) - 1, -1)
     return (vertices[used], index[f], quadrics[used], _remap_edges(outline, index),
-            _remap_edges(creases, index))
+            _remap_edges(creases, index), index)
 
 
 def _allowed_options(pairs, features, count) -> np.ndarray:
@@ -270,8 +331,9 @@ def decimate(vertices: np.ndarray, faces: np.ndarray, target_faces: int):
     faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
     target_faces = max(int(target_faces), 4)
     quadrics, features, creases = _initial_quadrics(vertices, faces)
-    vertices, faces, quadrics, features, creases = _compact(vertices, faces, quadrics, features,
-                                                            creases)
+    vertices, faces, quadrics, features, creases, _ = _compact(vertices, faces, quadrics,
+                                                               features, creases)
+    cache = _EdgeCache()
     # Escalation when a round collapses nothing: 0 the cheapest edges compete, 1 every valid
     # edge, 2 every valid edge and creases bound like the rest (rough surfaces, where "creases"
     # are noise, would stall otherwise).
@@ -282,11 +344,13 @@ def decimate(vertices: np.ndarray, faces: np.ndarray, target_faces: int):
             break
         count = len(vertices)
         pairs, faces_on, _ = _edges(faces, count)
+        incidence = _vertex_faces(faces, count)
         allowed = _allowed_options(pairs, features, count)
         crease = np.zeros(count, dtype=bool)
         crease[creases.reshape(-1)] = True
         valid = np.flatnonzero(_link_ok(pairs, faces_on, faces, count) & allowed.any(axis=1))
-        options, cost = _placement(quadrics, vertices, pairs[valid], allowed[valid])
+        errors = [x[valid] for x in cache.errors(quadrics, vertices, pairs)]
+        options, cost = _placement(errors, vertices, pairs[valid], allowed[valid])
         wanted = len(valid) if stalled else max(1, min(int(ROUND_FRACTION * len(pairs)),
                                                        len(valid)))
         cheapest = np.argpartition(cost[:, 0], wanted - 1)[:wanted] if wanted < len(valid) \
@@ -314,13 +378,13 @@ def decimate(vertices: np.ndarray, faces: np.ndarray, target_faces: int):
                 ends = pairs[picked[todo]]
                 bound = np.where(crease[ends].any(axis=1) & (stalled < 2), CREASE_FLIP_COS,
                                  FLIP_COS)
-                ok = _unflipped(ends, trial, vertices, faces, bound)
+                ok = _unflipped(ends, trial, vertices, faces, incidence, bound)
                 place[todo[ok]] = trial[ok]
             placed = ~np.isnan(place[:, 0])
             chosen.append(picked[placed])
             moved_to.append(place[placed])
             rank[picked] = np.inf
-            claimed = _claim(pairs[picked[placed]], faces, count)
+            claimed = _claim(pairs[picked[placed]], faces, incidence, count)
             rank[claimed[pairs[:, 0]] | claimed[pairs[:, 1]]] = np.inf
         chosen = np.concatenate(chosen) if chosen else np.zeros(0, dtype=np.int64)
         moved_to = np.concatenate(moved_to) if moved_to else np.zeros((0, 3))
@@ -338,35 +402,43 @@ def decimate(vertices: np.ndarray, faces: np.ndarray, target_faces: int):
         quadrics[keep] += quadrics[gone]
         remap = np.arange(count)
         remap[gone] = keep
-        vertices, faces, quadrics, features, creases = _compact(vertices, remap[faces], quadrics,
-                                                                remap[features], remap[creases])
+        vertices, faces, quadrics, features, creases, index = _compact(
+            vertices, remap[faces], quadrics, remap[features], remap[creases])
+        changed = np.zeros(count, dtype=bool)
+        changed[keep] = changed[gone] = True
+        cache.renumber(changed, index)
     return vertices, faces
 
 
 def _closest_on_triangles(p, a, b, c):
     """Closest points of triangles (a, b, c) (k, 3) each to points p (k, 3): barycentrics (k, 3)
-    and squared distances (k,)."""
+    and squared distances (k,). Where p projects into its triangle the projection is the
+    closest point; only the others search the three edges."""
     ab, ac, ap = b - a, c - a, p - a
-    d00, d01, d11 = (np.sum(x * y, axis=1) for x, y in ((ab, ab), (ab, ac), (ac, ac)))
-    d20, d21 = np.sum(ap * ab, axis=1), np.sum(ap * ac, axis=1)
+    d00, d01, d11 = (np.einsum("ij,ij->i", x, y) for x, y in ((ab, ab), (ab, ac), (ac, ac)))
+    d20, d21 = np.einsum("ij,ij->i", ap, ab), np.einsum("ij,ij->i", ap, ac)
     denom = np.maximum(d00 * d11 - d01 * d01, 1e-30)
     v = (d11 * d20 - d01 * d21) / denom
     w = (d00 * d21 - d01 * d20) / denom
     bary = np.column_stack([1.0 - v - w, v, w])
     inside = (bary >= 0).all(axis=1)
-    best = np.where(inside, np.sum((bary[:, :1] * a + bary[:, 1:2] * b + bary[:, 2:] * c - p) ** 2,
-                                   axis=1), np.inf)
-    corners = (a, b, c)
+    best = np.full(len(p), np.inf)
+    offset = v[inside, None] * ab[inside] + w[inside, None] * ac[inside] - ap[inside]
+    best[inside] = np.einsum("ij,ij->i", offset, offset)
+    out = np.flatnonzero(~inside)
+    corners = (a[out], b[out], c[out])
+    q = p[out]
     for i, j in ((0, 1), (1, 2), (2, 0)):
         start, edge = corners[i], corners[j] - corners[i]
-        t = np.clip(np.sum((p - start) * edge, axis=1) / np.maximum(np.sum(edge * edge, axis=1),
-                                                                   1e-30), 0.0, 1.0)
-        d = np.sum((start + t[:, None] * edge - p) ** 2, axis=1)
-        better = d < best
-        edge_bary = np.zeros((len(p), 3))
-        edge_bary[:, i], edge_bary[:, j] = 1.0 - t, t
-        bary = np.where(better[:, None], edge_bary, bary)
-        best = np.where(better, d, best)
+        t = np.clip(np.einsum("ij,ij->i", q - start, edge) /
+                    np.maximum(np.einsum("ij,ij->i", edge, edge), 1e-30), 0.0, 1.0)
+        gap = start + t[:, None] * edge - q
+        d = np.einsum("ij,ij->i", gap, gap)
+        better = out[d < best[out]]
+        t = t[d < best[out]]
+        bary[better] = 0.0
+        bary[better, i], bary[better, j] = 1.0 - t, t
+        best[better] = d[d < best[out]]
     return bary, best
 
 

@@ -167,18 +167,41 @@ def _candidates(lo, hi, planes):
         yield face[span], row[span], c0[span] + local
 
 
+def _plane_values(face, row, col, planes, count):
+    """The first `count` of the planes (4, 3, m) (`_planes`) evaluated at candidate pixels
+    face, row, col (c,) int64: a list of (c,) float64."""
+    x, y = col + 0.5, row + 0.5
+    return [p[0][face] * x + p[1][face] * y + p[2][face] for p in planes[:count]]
+
+
+def _inside(values) -> np.ndarray:
+    """(c,) bool: candidate pixel centres inside their triangle (edges included), from the three
+    barycentric values of `_plane_values`."""
+    return (values[0] >= -EDGE_EPS) & (values[1] >= -EDGE_EPS) & (values[2] >= -EDGE_EPS)
+
+
 def _depth_keys(face, row, col, planes, w, orthographic):
     """Candidate pixels -> flat pixel index (c,) int64 and packed z-buffer key (c,) int64:
     float32 depth bits << 32 | face for pixel centres inside their triangle (edges included),
     _NO_KEY outside (positive float32 bit patterns order like the floats)."""
-    x, y = col + 0.5, row + 0.5
-    value = [(p[0][face] * x + p[1][face] * y + p[2][face]) for p in planes]
-    inside = (value[0] >= -EDGE_EPS) & (value[1] >= -EDGE_EPS) & (value[2] >= -EDGE_EPS)
+    value = _plane_values(face, row, col, planes, 4)
     with np.errstate(divide="ignore", invalid="ignore"):  # outside candidates may divide by 0
         depth = value[3] if orthographic else 1.0 / value[3]
     bits = depth.astype(np.float32).view(np.int32).astype(np.int64)
-    key = np.where(inside, (bits << 32) | face, _NO_KEY)
+    key = np.where(_inside(value), (bits << 32) | face, _NO_KEY)
     return row * w + col, key
+
+
+def _setup(vertices, faces, camera: Camera):
+    """The faces on screen: keep (m',) their indices, z (3, m') the corners' affine depth
+    attribute, lo, hi (2, m') their pixel boxes and planes (4, 3, m') (`_planes`)."""
+    vertices = np.asarray(vertices, dtype=np.float64)
+    faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+    keep, x, y, z = _screen_triangles(vertices, faces, camera)
+    lo, hi = _pixel_boxes(x, y, camera.w, camera.h)
+    visible = np.flatnonzero((hi[0] >= lo[0]) & (hi[1] >= lo[1]))
+    keep, z, lo, hi = keep[visible], z[:, visible], lo[:, visible], hi[:, visible]
+    return keep, z, lo, hi, _planes(x[:, visible], y[:, visible], z)
 
 
 def rasterize(vertices, faces, camera: Camera) -> Raster:
@@ -187,19 +210,23 @@ def rasterize(vertices, faces, camera: Camera) -> Raster:
     vertices (n, 3) float64 world, faces (m, 3) int64, camera a cameras.Camera (its w x h image).
     Both sides of every triangle are drawn; ties in depth go to the lower face index.
     """
-    vertices = np.asarray(vertices, dtype=np.float64)
-    faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
-    w, h = camera.w, camera.h
-    keep, x, y, z = _screen_triangles(vertices, faces, camera)
-    lo, hi = _pixel_boxes(x, y, w, h)
-    visible = np.flatnonzero((hi[0] >= lo[0]) & (hi[1] >= lo[1]))
-    keep, z, lo, hi = keep[visible], z[:, visible], lo[:, visible], hi[:, visible]
-    planes = _planes(x[:, visible], y[:, visible], z)
-    zbuf = np.full(h * w, _NO_KEY, dtype=np.int64)
+    keep, z, lo, hi, planes = _setup(vertices, faces, camera)
+    zbuf = np.full(camera.h * camera.w, _NO_KEY, dtype=np.int64)
     for face, row, col in _candidates(lo, hi, planes):
-        pixel, key = _depth_keys(face, row, col, planes, w, camera.orthographic)
+        pixel, key = _depth_keys(face, row, col, planes, camera.w, camera.orthographic)
         np.minimum.at(zbuf, pixel, key)
-    return _resolve(zbuf.reshape(h, w), keep, planes, z, camera.orthographic)
+    return _resolve(zbuf.reshape(camera.h, camera.w), keep, planes, z, camera.orthographic)
+
+
+def coverage(vertices, faces, camera: Camera) -> np.ndarray:
+    """(h, w) bool: the pixels whose centres a triangle of the mesh covers, i.e.
+    rasterize(...).face_id >= 0 without the z-buffer (the outline tests need no depth)."""
+    _, _, lo, hi, planes = _setup(vertices, faces, camera)
+    covered = np.zeros(camera.h * camera.w, dtype=bool)
+    for face, row, col in _candidates(lo, hi, planes):
+        inside = _inside(_plane_values(face, row, col, planes, 3))
+        covered[row[inside] * camera.w + col[inside]] = True
+    return covered.reshape(camera.h, camera.w)
 
 
 def _resolve(zbuf, keep, planes, z, orthographic) -> Raster:
