@@ -31,6 +31,7 @@ from scipy.spatial import cKDTree
 
 from meshformer_core.geometry.cameras import rig
 from meshformer_core.geometry.mesh import Mesh, face_normals
+from meshformer_core.geometry.meshops import ragged
 from meshformer_core.geometry.raster import interpolate, rasterize
 from meshformer_core.geometry.sampling import sample_texture, unit
 from meshformer_core.render import render_mesh
@@ -160,8 +161,7 @@ def smooth_by_angle(vertices: np.ndarray, faces: np.ndarray, degrees: float = SM
     starts = np.searchsorted(corner_vertex[order], np.arange(len(vertices) + 1))
     sizes = np.diff(starts)[corner_vertex[order]]
     # Every pair (corner, other corner at the same vertex), ragged by the vertex's valence.
-    first = np.repeat(np.arange(len(order)), sizes)
-    offset = np.arange(len(first)) - np.repeat(np.cumsum(sizes) - sizes, sizes)
+    first, offset = ragged(sizes)
     second = starts[corner_vertex[order]][first] + offset
     f, g = corner_face[order][first], corner_face[order][second]
     near = np.sum(directions[f] * directions[g], axis=1) >= math.cos(math.radians(degrees))

@@ -21,6 +21,7 @@ from scipy import sparse
 from scipy.spatial import cKDTree
 
 from meshformer_core.geometry.mesh import face_normals, vertex_normals
+from meshformer_core.geometry.meshops import faces_around, vertex_faces
 
 FEATURE_WEIGHT = 100.0
 """weight of a boundary or crease edge's constraint plane, per squared edge length, against the
@@ -213,27 +214,10 @@ def _local_minima(pairs, rank, faces, count) -> np.ndarray:
                           (rank == around[pairs[:, 1]]))
 
 
-def _vertex_faces(faces: np.ndarray, count: int):
-    """The faces around each vertex, compressed: start (count + 1,) int64 and face (3m,) int64,
-    vertex v's faces being face[start[v]:start[v + 1]]."""
-    start = np.zeros(count + 1, dtype=np.int64)
-    np.cumsum(np.bincount(faces.reshape(-1), minlength=count), out=start[1:])
-    return start, np.argsort(faces.reshape(-1), kind="stable") // 3
-
-
-def _faces_around(vertex_ids: np.ndarray, incidence) -> np.ndarray:
-    """Sorted unique indices of the faces around any of vertex_ids (k,), through incidence
-    (`_vertex_faces`)."""
-    start, face = incidence
-    counts = start[vertex_ids + 1] - start[vertex_ids]
-    first = np.repeat(start[vertex_ids] - (np.cumsum(counts) - counts), counts)
-    return np.unique(face[first + np.arange(counts.sum())])
-
-
 def _claim(pairs, faces, incidence, count) -> np.ndarray:
     """(count,) bool: the vertices of every face around the ends of edges pairs (k, 2)."""
     claimed = np.zeros(count, dtype=bool)
-    claimed[faces[_faces_around(pairs.reshape(-1), incidence)].reshape(-1)] = True
+    claimed[faces[faces_around(pairs.reshape(-1), incidence)].reshape(-1)] = True
     return claimed
 
 
@@ -255,8 +239,8 @@ def _link_ok(pairs, faces_on, faces, count) -> np.ndarray:
 def _unflipped(chosen_pairs, positions, vertices, faces, incidence, bound) -> np.ndarray:
     """(c,) bool: no face around chosen edge c turns by more than arccos(bound[c]) when both ends
     move to positions[c] (faces on the edge itself vanish and are not checked); incidence is
-    `_vertex_faces` of faces."""
-    faces = faces[_faces_around(chosen_pairs.reshape(-1), incidence)]
+    `meshops.vertex_faces` of faces."""
+    faces = faces[faces_around(chosen_pairs.reshape(-1), incidence)]
     collapse = np.full(len(vertices), -1)
     collapse[chosen_pairs[:, 0]] = np.arange(len(chosen_pairs))
     collapse[chosen_pairs[:, 1]] = np.arange(len(chosen_pairs))
@@ -344,7 +328,7 @@ def decimate(vertices: np.ndarray, faces: np.ndarray, target_faces: int):
             break
         count = len(vertices)
         pairs, faces_on, _ = _edges(faces, count)
-        incidence = _vertex_faces(faces, count)
+        incidence = vertex_faces(faces, count)
         allowed = _allowed_options(pairs, features, count)
         crease = np.zeros(count, dtype=bool)
         crease[creases.reshape(-1)] = True
@@ -434,11 +418,11 @@ def _closest_on_triangles(p, a, b, c):
                     np.maximum(np.einsum("ij,ij->i", edge, edge), 1e-30), 0.0, 1.0)
         gap = start + t[:, None] * edge - q
         d = np.einsum("ij,ij->i", gap, gap)
-        better = out[d < best[out]]
-        t = t[d < best[out]]
+        closer = d < best[out]
+        better = out[closer]
         bary[better] = 0.0
-        bary[better, i], bary[better, j] = 1.0 - t, t
-        best[better] = d[d < best[out]]
+        bary[better, i], bary[better, j] = 1.0 - t[closer], t[closer]
+        best[better] = d[closer]
     return bary, best
 
 

@@ -1,5 +1,6 @@
-"""Mesh operations every stage shares: edges, the uniform Laplacian, smoothing and relaxation,
-connected components, midpoint subdivision, fold repair, welding and shading normals.
+"""Mesh operations every stage shares: edges, the faces around vertices, ragged runs, the
+uniform Laplacian, smoothing and relaxation, connected components, midpoint subdivision, fold
+repair, welding and shading normals.
 
 Meshes are vertices (n, 3) float64 world and faces (m, 3) int64, counter-clockwise seen from
 outside (geometry/mesh.py). Every tunable is an argument: the callers' configurations
@@ -11,6 +12,29 @@ import scipy.sparse as sp
 
 from meshformer_core.geometry.mesh import face_normals, vertex_normals
 from meshformer_core.geometry.sampling import unit
+
+
+def ragged(counts: np.ndarray):
+    """Enumerate runs of the given lengths (n,) int64: owner (c,) the run of each element and
+    offset (c,) its place within the run, c = counts.sum()."""
+    owner = np.repeat(np.arange(len(counts)), counts)
+    return owner, np.arange(len(owner)) - np.repeat(np.cumsum(counts) - counts, counts)
+
+
+def vertex_faces(faces: np.ndarray, count: int):
+    """The faces around each of count vertices, compressed: start (count + 1,) int64 and face
+    (3m,) int64, vertex v's faces being face[start[v]:start[v + 1]]."""
+    start = np.zeros(count + 1, dtype=np.int64)
+    np.cumsum(np.bincount(faces.reshape(-1), minlength=count), out=start[1:])
+    return start, np.argsort(faces.reshape(-1), kind="stable") // 3
+
+
+def faces_around(vertex_ids: np.ndarray, incidence) -> np.ndarray:
+    """Sorted unique indices of the faces around any of vertex_ids (k,), through incidence
+    (`vertex_faces`)."""
+    start, face = incidence
+    owner, offset = ragged(start[vertex_ids + 1] - start[vertex_ids])
+    return np.unique(face[start[vertex_ids][owner] + offset])
 
 
 def edge_index(faces: np.ndarray):

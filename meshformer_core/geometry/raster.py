@@ -20,6 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from meshformer_core.geometry.cameras import NEAR, Camera, camera_to_screen, world_to_camera
+from meshformer_core.geometry.meshops import ragged
 
 CHUNK = 1 << 21  # candidate pixels per batch: bounds memory to ~200 MB whatever the triangles
 SMALL_BOX = 16  # bounding boxes of at most this many pixels are tested whole, larger ones by spans
@@ -94,18 +95,11 @@ def _planes(x, y, z):
     return np.concatenate([edges, depth[None]], axis=0)
 
 
-def _ragged(counts):
-    """Enumerate runs of the given lengths (n,) int64: owner (c,) the run of each element and
-    offset (c,) its place within the run, c = counts.sum()."""
-    owner = np.repeat(np.arange(len(counts)), counts)
-    return owner, np.arange(len(owner)) - np.repeat(np.cumsum(counts) - counts, counts)
-
-
 def _box_pixels(faces, lo, hi):
     """Every pixel of the given triangles' bounding boxes: faces (f,) int64 indices into lo/hi
     -> face (c,), row (c,), col (c,) int64."""
     width = hi[0, faces] - lo[0, faces] + 1
-    owner, local = _ragged(width * (hi[1, faces] - lo[1, faces] + 1))
+    owner, local = ragged(width * (hi[1, faces] - lo[1, faces] + 1))
     face, width = faces[owner], width[owner]
     return face, lo[1, face] + local // width, lo[0, face] + local % width
 
@@ -119,7 +113,7 @@ def _spans(faces, lo, hi, planes):
     (s,) int64 (> 0); the column range is widened by up to one pixel on each side so that
     round-off never loses a pixel (the exact test comes later).
     """
-    owner, local = _ragged(hi[1, faces] - lo[1, faces] + 1)
+    owner, local = ragged(hi[1, faces] - lo[1, faces] + 1)
     face = faces[owner]
     row = lo[1, face] + local
     a = planes[:3, 0, face].T
@@ -162,7 +156,7 @@ def _candidates(lo, hi, planes):
         yield _box_pixels(small[a:b], lo, hi)
     face, row, c0, count = _spans(np.flatnonzero(area > SMALL_BOX), lo, hi, planes)
     for a, b in _batches(count):
-        span, local = _ragged(count[a:b])
+        span, local = ragged(count[a:b])
         span += a
         yield face[span], row[span], c0[span] + local
 
