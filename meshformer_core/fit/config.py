@@ -116,6 +116,19 @@ class FitConfig:
     looser_margin: float = 0.5
     """share of the firmer map's silhouette misfit that a looser anchor's map must stay under to
     replace it."""
+    hull_touch_share: float = 0.85
+    """share of a first-round map's pixels near its outline that lie at or behind the visual hull
+    once the map is placed by touching it (depth.hull_touch_offset; below 1: the hull is known to
+    a voxel and the map's shape to a few)."""
+    hull_touch_band: float = 4.0
+    """pixels from the mask's outline within which a map is held to touch the hull."""
+    agreement_voxels: float = 6.0
+    """fine voxels of depth difference between two views' maps at which their disagreement stops
+    growing (agreement.py: larger differences are occlusions or contours, not misplacement);
+    0 turns the first round's choice by agreement off (the silhouettes choose and place)."""
+    agreement_facing: float = 0.5
+    """cosine between a map point's normal and the direction to another view above which that
+    view is expected to see the point (agreement.py)."""
     grazing: float = 0.25
     """|cos| between ray and normal below which a neighbour pair loses weight (quadratically)."""
     depth_jump: float = 0.02

@@ -8,8 +8,8 @@ pairs across depth jumps of the anchor cut (they straddle occluding contours). A
 along its rays (one offset, a 1-D search: a rescaling about a perspective camera, a shift along an
 orthographic camera's axis) so that its points fall inside the other views' silhouette cones (the
 hull anchor sits too near). In the first round each view is integrated with several anchor
-weights, and a looser map is taken only where it fits the other silhouettes clearly better
-(`view_depths`).
+weights, each map is also placed against the hull (`hull_touch_offset`), and the views'
+candidates are chosen by agreement with each other (agreement.py).
 
 Frames: depth is -Z camera (geometry/cameras.py); camera-space rays (cameras.camera_rays) have
 origins o and directions r with r_z = -1, so the point at depth z on a pixel's ray is o + z r
@@ -21,6 +21,7 @@ import scipy.sparse as sp
 from scipy import ndimage
 from scipy.sparse.linalg import spsolve
 
+from meshformer_core.fit.agreement import choose_maps
 from meshformer_core.fit.coarse import silhouette_sdf
 from meshformer_core.fit.config import DEFAULT, FitConfig
 from meshformer_core.geometry.cameras import camera_rays, camera_to_world, pixels_to_metres
@@ -186,34 +187,73 @@ def silhouette_scale(views, k, depth, distances, pixels, config: FitConfig = DEF
     return float(offsets[near_best].min()), float(penalties.min())
 
 
-def view_depths(views, vertices, faces, anchor_weights, distances, config: FitConfig = DEFAULT):
+def hull_touch_offset(depth, hull_depth, mask_distance, camera, config: FitConfig = DEFAULT):
+    """Offset (scalar, applied by `shift_depth`) that puts config.hull_touch_share of a depth
+    map's (h, w) pixels within config.hull_touch_band pixels of the mask's outline (mask_distance
+    (h, w) from silhouette_distance) at or behind the visual hull's depth hull_depth (h, w; inf
+    where it misses). The hull encloses the object and touches it along the other views' contour
+    generators, so a map of the right shape lies behind it and meets it there, near its outline
+    (a view into a concavity sees a surface far behind the hull everywhere but at the rim)."""
+    seen = (mask_distance >= -config.hull_touch_band) & np.isfinite(hull_depth) \
+        & np.isfinite(depth)
+    if not seen.any():
+        return 0.0
+    gap = _to_unknown(hull_depth[seen], camera) - _to_unknown(depth[seen], camera)
+    offset = float(np.quantile(gap, config.hull_touch_share))
+    return offset / depth_unit(camera) if camera.orthographic else offset
+
+
+def view_depths(views, vertices, faces, anchor_weights, distances, config: FitConfig = DEFAULT,
+                voxel_size=None):
     """Depth maps (n, h, w) and confidences (n, h, w) of all views, anchored to the mesh
-    (vertices, faces) and rescaled to the other views' silhouettes. Per view with a normal map,
-    the map is integrated with each of `anchor_weights` (tuple of floats, firmest first), and a
-    looser anchor's map replaces the one before only if it fits the other silhouettes with under
-    config.looser_margin of its misfit. Views without normals get the mesh's own depth at
-    config.no_normal_confidence. distances (n, h, w) from silhouette_distance."""
+    (vertices, faces) and moved along their rays. Per view with a normal map, the map is
+    integrated with each of `anchor_weights` (tuple of floats, firmest first) and placed to fit
+    the other views' silhouettes (`silhouette_scale`); a looser anchor's map replaces the one
+    before only if it fits them with under config.looser_margin of its misfit. Views without
+    normals get the mesh's own depth at config.no_normal_confidence. distances (n, h, w) from
+    silhouette_distance.
+
+    With voxel_size (the fine voxels' size, metres; the first round, where the mesh is the
+    visual hull), every map is also placed by touching the hull (`hull_touch_offset`), and each
+    view takes the one of its candidates that agrees best with the other views'
+    (agreement.choose_maps, to config.agreement_voxels; the silhouettes' choice is its first
+    guess)."""
     depths = np.full((views.n, views.h, views.w), np.inf)
     conf = np.zeros((views.n, views.h, views.w))
     rng = np.random.default_rng(config.sample_seed)
+    candidates, confidences, samples, guess = [], [], [], []
     for k in range(views.n):
         camera = views.camera(k)
-        anchor = rasterize(vertices, faces, camera).depth
-        anchor = anchor.astype(np.float64)
+        anchor = rasterize(vertices, faces, camera).depth.astype(np.float64)
+        pixels = np.argwhere(views.mask[k])
+        pixels = pixels[rng.choice(len(pixels), min(len(pixels), config.scale_samples),
+                                   replace=False)]
+        maps, cosines, best, chosen = [], [], np.inf, 0
         if views.has_normal[k]:
             normals_cam = views.normal[k] @ views.c2w[k][:3, :3]
-            pixels = np.argwhere(views.mask[k])
-            pixels = pixels[rng.choice(len(pixels), min(len(pixels), config.scale_samples),
-                                       replace=False)]
-            best = np.inf
             for i, weight in enumerate(anchor_weights):
                 depth, cos = integrate_normals(normals_cam, views.mask[k], anchor, camera, weight,
                                                config)
                 offset, misfit = silhouette_scale(views, k, depth, distances, pixels, config)
                 # The firmest map is always taken (even if its misfit is infinite).
                 if i == 0 or misfit < config.looser_margin * best:
-                    best, depths[k], conf[k] = misfit, shift_depth(depth, offset, camera), cos
+                    best, chosen = misfit, len(maps)
+                offsets = [offset]
+                if voxel_size is not None:
+                    offsets.append(hull_touch_offset(depth, anchor, distances[k], camera, config))
+                maps += [shift_depth(depth, o, camera) for o in offsets]
+                cosines += [cos] * len(offsets)
         else:
             hit = np.isfinite(anchor) & views.mask[k]
-            depths[k][hit], conf[k][hit] = anchor[hit], config.no_normal_confidence
+            maps.append(np.where(hit, anchor, np.inf))
+            cosines.append(np.where(hit, config.no_normal_confidence, 0.0))
+        candidates.append(maps)
+        confidences.append(cosines)
+        samples.append(pixels)
+        guess.append(chosen)
+    if voxel_size is not None and views.n > 1:
+        guess = choose_maps(views, candidates, samples, guess,
+                            config.agreement_voxels * voxel_size, config.agreement_facing)
+    for k in range(views.n):
+        depths[k], conf[k] = candidates[k][guess[k]], confidences[k][guess[k]]
     return depths, conf

@@ -7,7 +7,8 @@ SDF. The SDF is fitted to the views in rounds (`fit_fields`); each round
   1. renders the current surface's depth in every view (the hull's in the first round),
   2. integrates each view's normal map into a depth map and moves it along its rays (rescales
      about a perspective camera, shifts along an orthographic one) to fit the other views'
-     silhouettes (depth.py),
+     silhouettes (depth.py); in the first round each map is also put against the hull, and
+     the views' candidates are chosen by agreement with each other (agreement.py),
   3. fuses the depth maps into the lattice as a truncated SDF, intersected with the hull, and
      grows it back where it leaves mask pixels uncovered (fusion.py).
 Then dual marching cubes extract the surface, Taubin smoothing removes the voxel ripples, and the
@@ -82,7 +83,10 @@ def fit_fields(views, coarse, sparse: SparseGrid, config: FitConfig = DEFAULT, p
     vertices, faces = extract_surface(points, sdf, sparse, config.min_component)
     for r in range(config.rounds):
         weights = config.anchor_first if r == 0 else config.anchor_later
-        depths, conf = view_depths(views, vertices, faces, weights, distances, config)
+        # The first round's maps are anchored to the visual hull: also placed by touching it,
+        # and chosen by agreement between the views (depth.view_depths).
+        voxel = sparse.grid.voxel_size if r == 0 and config.agreement_voxels > 0 else None
+        depths, conf = view_depths(views, vertices, faces, weights, distances, config, voxel)
         sdf = fuse(views, world, depths, conf, hull_sdf, truncation, config)
         sdf, vertices, faces = restore_coverage(views, points, sdf, hull_sdf, sparse, distances,
                                                 config)
