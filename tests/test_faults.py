@@ -1,17 +1,22 @@
-"""benchmarks/faults.py: the generator fault model, seeded, at the sizes DESIGN.md gives."""
+"""meshformer_core/data/faults.py: the generator fault model, seeded, at the sizes DESIGN.md
+gives; benchmarks/faults.py writes its view-set folders."""
 
 import os
 import sys
 
 import numpy as np
 import trimesh
+from scipy import ndimage
 
 from meshformer_core.geometry.cameras import standard_rig
 from meshformer_core.geometry.mesh import Mesh
 from meshformer_core.render import render_view_set
 
+from meshformer_core.data.faults import Faults, apply_faults
+from meshformer_core.formats import viewset as views_io
+
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(__file__)), "benchmarks"))
-import faults  # noqa: E402
+import faults as faults_cli  # noqa: E402  (benchmarks/faults.py)
 
 
 def _views(size=160):
@@ -21,11 +26,11 @@ def _views(size=160):
 
 def test_faults_have_the_model_sizes_and_are_seeded(tmp_path):
     views = _views()
-    model = faults.Faults(seed=3)
-    faulty, drawn = faults.apply_faults(views, model)
-    again, _ = faults.apply_faults(views, model)
+    model = Faults(seed=3)
+    faulty, drawn = apply_faults(views, model)
+    again, _ = apply_faults(views, model)
     np.testing.assert_array_equal(faulty.normal, again.normal)  # same seed, same faults
-    other, _ = faults.apply_faults(views, faults.Faults(seed=4))
+    other, _ = apply_faults(views, Faults(seed=4))
     assert not np.array_equal(other.normal, faulty.normal)
     both = views.mask & faulty.mask
     cos = np.clip(np.sum(views.normal * faulty.normal, axis=3), -1, 1)[both]
@@ -34,14 +39,27 @@ def test_faults_have_the_model_sizes_and_are_seeded(tmp_path):
     changed = (views.mask != faulty.mask).sum(axis=(1, 2))
     rim = (views.mask & ~np.roll(views.mask, 1, axis=1)).sum(axis=(1, 2))
     assert np.all(changed > 0.5 * rim) and np.all(changed < 6 * rim)  # about a pixel off
-    gains = np.array([d["gain"] for d in drawn])
-    assert np.all(np.abs(gains - 1) < 0.2) and gains.std() > 0
-    assert {d["mask"] for d in drawn} <= {"fat", "thin"}
-    assert all(abs(np.hypot(*d["shift_px"]) - 1.5) < 1e-2 for d in drawn)
+    assert np.all(np.abs(drawn.gain - 1) < 0.2) and drawn.gain.std() > 0
+    np.testing.assert_allclose(np.hypot(*drawn.shift.T), 1.5)
+    np.testing.assert_allclose(np.abs(drawn.roll), 0.5)
+    fat = faulty.mask.sum(axis=(1, 2)) > views.mask.sum(axis=(1, 2))
+    np.testing.assert_array_equal(fat, drawn.fat)
     # A fault view set folder loads back as a view set with the same cameras.
-    from meshformer_core.formats import viewset as views_io
     src = tmp_path / "views"
     views_io.write_view_set(views, str(src))
-    faults.fault_view_set(str(src), str(tmp_path / "faulty"), model)
+    rows = faults_cli.fault_view_set(str(src), str(tmp_path / "faulty"), model)
+    assert [r["mask"] for r in rows] == ["fat" if f else "thin" for f in drawn.fat]
     loaded = views_io.load_view_set(str(tmp_path / "faulty"))
     np.testing.assert_allclose(loaded.c2w, views.c2w)
+
+
+def test_an_exact_first_view_keeps_its_place_and_gain():
+    views = _views(96)
+    faulty, drawn = apply_faults(views, Faults(first_exact=True, seed=5))
+    assert drawn.gain[0] == 1.0 and not drawn.shift[0].any() and drawn.roll[0] == 0.0
+    # Unmoved, its mask is only matted: one pixel fat or thin where it was.
+    matted = ndimage.binary_dilation if drawn.fat[0] else ndimage.binary_erosion
+    np.testing.assert_array_equal(faulty.mask[0], matted(views.mask[0]))
+    # Its blur and normal error stay: a generator's views are all generated.
+    assert not np.array_equal(faulty.normal[0], views.normal[0])
+    assert np.all(drawn.gain[1:] != 1.0) and np.all(np.hypot(*drawn.shift[1:].T) > 1.4)

@@ -2,7 +2,7 @@ import numpy as np
 
 from dataclasses import replace
 
-from shape_helpers import ellipsoid, ellipsoid_error, facing_views
+from shape_helpers import ellipsoid, ellipsoid_error, facing_views, hemisphere_shell
 
 from meshformer_core.fit.coarse import grid_for_views, silhouette_distance, silhouette_sdf, visual_hull
 from meshformer_core.fit.config import DEFAULT
@@ -34,17 +34,64 @@ def test_restore_coverage_grows_a_carved_part_back_inside_the_hull():
     carved = np.where(world[:, 0] > 0.38, exact + 2 * sparse.grid.voxel_size, exact)
     carved = np.maximum(carved, hull_sdf)
 
+    # The wrong map: view 0 puts the whole surface 10 voxels too deep, so it sees through the tip.
+    depths = _depth_maps(views, v, f)
+    depths[0] += 10 * sparse.grid.voxel_size
+
     def uncovered(sdf):
         vertices, faces = extract_surface(points, sdf, sparse, MIN)
         return uncovered_points(views, world, vertices, faces, distances, hull_sdf,
                                      sparse.grid.voxel_size)[0].sum()
 
     restored, vertices, faces = restore_coverage(views, points, carved, hull_sdf, sparse,
-                                                      distances)
+                                                      distances, depths)
     assert uncovered(carved) > 100 and uncovered(restored) < 0.05 * uncovered(carved)
+    # Had one view's word been enough to keep a point empty, the tip would stay carved.
+    one_view = restore_coverage(views, points, carved, hull_sdf, sparse, distances, depths,
+                                replace(DEFAULT, empty_views=1))[0]
+    assert uncovered(one_view) > 0.5 * uncovered(carved)
     assert np.all(restored >= hull_sdf) and np.all(restored <= carved)
     error = ellipsoid_error(vertices)  # grown by whole voxels where a pixel asked for it
     assert error.max() < 2.5 * sparse.grid.voxel_size and error.mean() < 0.25 * sparse.grid.voxel_size
+
+
+def _depth_maps(views, vertices, faces):
+    """The exact depth maps (n, h, w) float64 of a mesh in the views, inf outside the masks."""
+    depths = np.stack([rasterize(vertices, faces, views.camera(k)).depth
+                       for k in range(views.n)]).astype(np.float64)
+    return np.where(views.mask, depths, np.inf)
+
+
+def test_restore_coverage_does_not_grow_where_views_see_through():
+    # A single-sided hemisphere shell opening towards +x, seen at elevation 0 from azimuths 0,
+    # 45 and 315 into it: its exact maps fuse with holes (the wall's two sides cancel), and the
+    # hull's deepest part along the rays through them is the cavity, which those views see through.
+    v, f = hemisphere_shell(4)
+    views = facing_views(Mesh(v, f), layout.orbit_cameras([0, 45, 90, 180, 270, 315], [0] * 6),
+                         64)
+    distances = np.stack([silhouette_distance(m) for m in views.mask])
+    grid = grid_for_views(views, replace(DEFAULT, coarse_resolution=32), distances)
+    sparse = band_grid(visual_hull(views, grid, distances), grid, factor=2, band=3)
+    points = sparse.lattice()
+    world = sparse.world(points)
+    voxel = sparse.grid.voxel_size
+    hull_sdf = silhouette_sdf(views, world, distances)
+    depths = _depth_maps(views, v, f)
+    fused = fuse(views, world, depths, views.mask.astype(np.float64), hull_sdf,
+                 DEFAULT.truncation_voxels * voxel, DEFAULT)
+
+    def shell_error(config):
+        """Fine voxels from the restored surface's vertices (n,) to the shell."""
+        vertices = restore_coverage(views, points, fused, hull_sdf, sparse, distances, depths,
+                                    config)[1]
+        radius = np.linalg.norm(vertices, axis=1)
+        to_rim = np.hypot(np.hypot(vertices[:, 1], vertices[:, 2]) - 0.4, vertices[:, 0])
+        return np.where(vertices[:, 0] < 0, np.abs(radius - 0.4), to_rim) / voxel
+
+    grown_anywhere = shell_error(replace(DEFAULT, empty_margin_voxels=0.0))
+    grown_where_unseen = shell_error(DEFAULT)
+    assert grown_anywhere.max() > 8 and np.mean(grown_anywhere > 2) > 0.4
+    assert grown_where_unseen.max() < 5 and np.mean(grown_where_unseen > 2) < 0.25
 
 
 def _two_sided_plane_views(size=48):

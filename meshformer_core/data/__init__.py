@@ -1,1 +1,2 @@
-"""Training data of the network: procedural shapes, ground-truth volumes, samples and loading."""
+"""Data: the network's training data (procedural shapes, ground-truth volumes, samples and
+loading) and the simulated faults of a 2D generator's views (faults.py)."""

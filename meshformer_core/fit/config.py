@@ -168,6 +168,12 @@ class FitConfig:
     no view observes)."""
     coverage_inset: float = 1.0
     """pixels inside a mask outline from which an uncovered pixel is restored."""
+    empty_margin_voxels: float = 6.0
+    """fine voxels in front of a view's depth map beyond which that view sees through a point
+    (fusion.seen_through); 0 lets restore_coverage grow anywhere in the hull."""
+    empty_views: int = 2
+    """views that must see through a point for restore_coverage to leave it empty (one view's
+    wrong map must not keep a carved thin part from growing back)."""
     coverage_block: int = 3
     """pixels per side of the blocks whose rays share one deepest hull depth."""
 

@@ -89,7 +89,7 @@ def fit_fields(views, coarse, sparse: SparseGrid, config: FitConfig = DEFAULT, p
         depths, conf = view_depths(views, vertices, faces, weights, distances, config, voxel)
         sdf = fuse(views, world, depths, conf, hull_sdf, truncation, config)
         sdf, vertices, faces = restore_coverage(views, points, sdf, hull_sdf, sparse, distances,
-                                                config)
+                                                depths, config)
         if progress:
             progress((r + 1) / config.rounds, f"round {r + 1} of {config.rounds}")
     return Fields(points, sdf, hull_sdf, sparse)

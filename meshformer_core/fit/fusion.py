@@ -67,6 +67,22 @@ def fuse(views, world_points, depths, conf, hull_sdf, truncation, config: FitCon
     return np.maximum(sdf, hull_sdf)
 
 
+def seen_through(views, world_points, depths, distances, margin, config: FitConfig = DEFAULT):
+    """Points (p,) bool that at least config.empty_views views with normal maps see through:
+    the point projects more than config.coverage_inset pixels inside the view's mask outline
+    (distances (n, h, w) from silhouette_distance) and lies more than `margin` metres in front of
+    its depth map (depths (n, h, w), inf where none) there. world_points (p, 3) world."""
+    empty = np.zeros(len(world_points), dtype=np.int64)
+    for k in range(views.n):
+        if not views.has_normal[k]:
+            continue
+        row, col, d, inside = _pixels(views, k, world_points)
+        observed = depths[k][row, col]
+        empty += inside & np.isfinite(observed) & (observed - d > margin) \
+            & (distances[k][row, col] < -config.coverage_inset)
+    return empty >= config.empty_views
+
+
 def uncovered_points(views, world_points, vertices, faces, distances, hull_sdf, depth_band,
                      indices=None, config: FitConfig = DEFAULT):
     """Lattice points (p, 3) world to grow back: in one of the views `indices` (None: all), those
@@ -98,22 +114,28 @@ def uncovered_points(views, world_points, vertices, faces, distances, hull_sdf, 
     return lost, open_views
 
 
-def restore_coverage(views, points, sdf, hull_sdf, sparse: SparseGrid, distances,
+def restore_coverage(views, points, sdf, hull_sdf, sparse: SparseGrid, distances, depths,
                      config: FitConfig = DEFAULT):
     """The fused SDF (p,) grown back, one fine voxel at a time (at most config.grow_steps) and
     never beyond the hull (hull_sdf (p,)), where its surface leaves mask pixels uncovered. Every
     ray through a mask hits the object, so an uncovered pixel was carved by wrong depth maps: thin
     parts (legs, ears, handles) and outlines, where the integrated depths are least reliable.
     Growing locally rather than putting the hull back keeps the hull's phantom volume (seen
-    edge-on, a flat face's hull is a wedge) out. points (p, 3) int64 lattice points of `sparse`.
-    Returns (sdf (p,), vertices, faces) with the surface extracted from the result."""
+    edge-on, a flat face's hull is a wedge) out. But the hull's deepest part along a ray can be
+    empty space (inside a bowl, under a roof): points that config.empty_views views see through
+    to their depth maps (depths (n, h, w), `seen_through`) are never grown. points (p, 3) int64
+    lattice points of `sparse`. Returns (sdf (p,), vertices, faces) with the surface extracted from the result."""
     world = sparse.world(points)
     vertices, faces = extract_surface(points, sdf, sparse, config.min_component)
     open_views = None
+    empty = seen_through(views, world, depths, distances,
+                         config.empty_margin_voxels * sparse.grid.voxel_size, config) \
+        if config.empty_margin_voxels > 0 else np.zeros(len(world), dtype=bool)
     for _ in range(config.grow_steps):
         # Growing only adds surface: a view once covered stays covered.
         lost, open_views = uncovered_points(views, world, vertices, faces, distances, hull_sdf,
                                             sparse.grid.voxel_size, open_views, config)
+        lost &= ~empty
         if not lost.any():
             break
         sdf = np.where(lost, np.maximum(sdf - sparse.grid.voxel_size, hull_sdf), sdf)
