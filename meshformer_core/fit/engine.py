@@ -10,7 +10,8 @@ SDF. The SDF is fitted to the views in rounds (`fit_fields`); each round
      silhouettes (depth.py); in the first round each map is also put against the hull, and
      the views' candidates are chosen by agreement with each other (agreement.py),
   3. fuses the depth maps into the lattice as a truncated SDF, intersected with the hull, and
-     grows it back where it leaves mask pixels uncovered (fusion.py).
+     grows it back where it leaves mask pixels uncovered, but never where two views see through
+     to their maps (fusion.py).
 Then dual marching cubes extract the surface, Taubin smoothing removes the voxel ripples, and the
 Nehab enhancement (enhance.py, in passes with tangential relaxation between them) pulls the mesh
 onto the views' normals where they see it, the last pass taking back the moves that would fold

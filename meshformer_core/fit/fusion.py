@@ -4,7 +4,9 @@ where it leaves mask pixels uncovered.
 Points no view observes keep the hull's SDF, and the result is intersected with the hull, so that
 everything outside a mask is carved; `restore_coverage` then grows the fused surface back, voxel
 by voxel and inside the hull, wherever it leaves a mask pixel uncovered (from the deepest part of
-the hull along the pixel's ray): wrong depth maps carve thin parts away.
+the hull along the pixel's ray): wrong depth maps carve thin parts away. It never grows a point
+that two views see through to their depth maps (`seen_through`): the hull's deepest part can be
+empty space, the inside of a bowl or under a roof.
 """
 
 import numpy as np
