@@ -6,7 +6,7 @@ from shape_helpers import ellipsoid, ellipsoid_error, facing_views, hemisphere_s
 
 from meshformer_core.fit.coarse import grid_for_views, silhouette_distance, silhouette_sdf, visual_hull
 from meshformer_core.fit.config import DEFAULT
-from meshformer_core.fit.fusion import fuse, restore_coverage, uncovered_points
+from meshformer_core.fit.fusion import fuse, restore_coverage, seen_through, uncovered_points
 from meshformer_core.fit.grid import band_grid, extract_surface
 from meshformer_core.geometry.cameras import standard_rig
 from meshformer_core.geometry.mesh import Mesh
@@ -60,6 +60,27 @@ def _depth_maps(views, vertices, faces):
     depths = np.stack([rasterize(vertices, faces, views.camera(k)).depth
                        for k in range(views.n)]).astype(np.float64)
     return np.where(views.mask, depths, np.inf)
+
+
+def test_seen_through_needs_two_views_inside_their_masks():
+    v, f = ellipsoid(3)
+    views = render_view_set(Mesh(v, f), standard_rig(64))
+    distances = np.stack([silhouette_distance(m) for m in views.mask])
+    depths = _depth_maps(views, v, f)
+    centre, margin = np.zeros((1, 3)), 0.05
+    # The centre lies 0.25-0.45 behind every view's surface: no view sees through it.
+    assert not seen_through(views, centre, depths, distances, margin, DEFAULT)[0]
+    pushed = depths.copy()
+    pushed[0] += 1.0  # view 0 alone would see through it
+    assert not seen_through(views, centre, pushed, distances, margin, DEFAULT)[0]
+    pushed[3] += 1.0
+    assert seen_through(views, centre, pushed, distances, margin, DEFAULT)[0]
+    # Views without normal maps (their maps are the mesh's own depth) have no say.
+    no_normals = replace(views, has_normal=np.isin(np.arange(views.n), [1, 2, 4, 5]))
+    assert not seen_through(no_normals, centre, pushed, distances, margin, DEFAULT)[0]
+    # Nor do pixels within config.coverage_inset of the outline (here: the whole 64 px mask).
+    assert not seen_through(views, centre, pushed, distances, margin,
+                            replace(DEFAULT, coverage_inset=64.0))[0]
 
 
 def test_restore_coverage_does_not_grow_where_views_see_through():
