@@ -105,7 +105,7 @@ def _turn_normals(normal, mask, rng, faults: Faults, scale: float) -> np.ndarray
     return np.where(mask[..., None], turned, normal)
 
 
-def warp(image: np.ndarray, shift, roll_rad: float, order: int) -> np.ndarray:
+def _warp(image: np.ndarray, shift, roll_rad: float, order: int) -> np.ndarray:
     """image (h, w, c) rolled by roll_rad (image frame) about its centre, then shifted by shift
     (2,) (x, y) pixels: output pixel p takes the input at R^-1 (p - centre - shift) + centre."""
     h, w = image.shape[:2]
@@ -117,6 +117,15 @@ def warp(image: np.ndarray, shift, roll_rad: float, order: int) -> np.ndarray:
     return np.stack([ndimage.affine_transform(image[..., k], rotation.T, offset=offset,
                                               order=order, mode="nearest")
                      for k in range(image.shape[2])], axis=2)
+
+
+def _matted(mask: np.ndarray, pixels: int, fat: bool) -> np.ndarray:
+    """The mask (h, w) bool dilated (fat) or eroded by `pixels` (0: as it is; scipy would
+    repeat a dilation of 0 iterations until nothing changes)."""
+    if pixels == 0:
+        return mask
+    grow = ndimage.binary_dilation if fat else ndimage.binary_erosion
+    return grow(mask, iterations=pixels)
 
 
 def apply_faults(views: ViewSet, faults: Faults = Faults()):
@@ -144,14 +153,11 @@ def apply_faults(views: ViewSet, faults: Faults = Faults()):
             gain, shift, roll = 1.0, np.zeros(2), 0.0
         colour = np.where(m[..., None], np.clip(colour * gain, 0.0, 1.0), colour)
         stack = np.concatenate([colour, n, m[..., None].astype(np.float64)], axis=2)
-        if not exact:
-            stack = warp(stack, shift, roll, order=1)
+        stack = _warp(stack, shift, roll, order=1)  # no shift, no roll: the identity
         colour, n, m = stack[..., :3], stack[..., 3:6], stack[..., 6] >= 0.5
-        # (scipy repeats a dilation of 0 iterations until nothing changes.)
-        resized = faults.mask_px > 0
-        grown = m if not resized else ndimage.binary_dilation(m, iterations=faults.mask_px) \
-            if fat else ndimage.binary_erosion(m, iterations=faults.mask_px)
-        if fat and resized and m.any():  # the new rim takes the nearest object pixel's values
+        fat = fat and faults.mask_px > 0
+        grown = _matted(m, faults.mask_px, fat)
+        if fat and m.any():  # the new rim takes the nearest object pixel's values
             nearest = ndimage.distance_transform_edt(~m, return_distances=False,
                                                      return_indices=True)
             rim = grown & ~m
@@ -162,7 +168,7 @@ def apply_faults(views: ViewSet, faults: Faults = Faults()):
         gains.append(gain)
         shifts.append(shift)
         rolls.append(np.degrees(roll))
-        fats.append(fat and resized)
+        fats.append(fat)
     faulty = ViewSet(rgb.astype(np.float32), mask, normal.astype(np.float32), views.has_normal,
                      views.c2w, views.fov_x, views.names, views.ortho_scale)
     return faulty, Injected(np.array(gains), np.array(shifts), np.array(rolls), np.array(fats))

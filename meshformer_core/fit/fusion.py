@@ -126,7 +126,8 @@ def restore_coverage(views, points, sdf, hull_sdf, sparse: SparseGrid, distances
     edge-on, a flat face's hull is a wedge) out. But the hull's deepest part along a ray can be
     empty space (inside a bowl, under a roof): points that config.empty_views views see through
     to their depth maps (depths (n, h, w), `seen_through`) are never grown. points (p, 3) int64
-    lattice points of `sparse`. Returns (sdf (p,), vertices, faces) with the surface extracted from the result."""
+    lattice points of `sparse`. Returns (sdf (p,), vertices, faces) with the surface extracted
+    from the result."""
     world = sparse.world(points)
     vertices, faces = extract_surface(points, sdf, sparse, config.min_component)
     open_views = None
