@@ -62,10 +62,10 @@ def _uncovered_share(vertices, faces, views) -> float:
     ("thin plate", box((0.4, 0.3, 0.02))),
 ])
 def test_thin_and_open_shapes_beat_the_hull_without_holes(name, shape):
-    """With the thin-shell model on (FitConfig.thin_voxels; off in the presets, see its doc)."""
+    """With the thin-shell model on (FitConfig.thin_voxels, as in the presets)."""
     truth = Mesh(*shape)
     views = facing_views(truth, layout.standard_cameras(), 96)
-    out = engine.fit_geometry(views, replace(config.FAST, thin_voxels=2.0))
+    out = engine.fit_geometry(views, config.FAST)
     fit = _fscore(out.vertices, out.faces, truth)
     hull = _fscore(*engine.hull_surface(views, config.FAST), truth)
     assert fit >= hull + 0.03 and fit >= 0.88, name

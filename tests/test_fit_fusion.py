@@ -87,6 +87,8 @@ def test_restore_coverage_does_not_grow_where_views_see_through():
     # A single-sided hemisphere shell opening towards +x, seen at elevation 0 from azimuths 0,
     # 45 and 315 into it: its exact maps fuse with holes (the wall's two sides cancel), and the
     # hull's deepest part along the rays through them is the cavity, which those views see through.
+    # (The thin-shell model is off here: it is what keeps the holes out since the eleventh
+    # session, and this test is about what restoration does with them.)
     v, f = hemisphere_shell(4)
     views = facing_views(Mesh(v, f), layout.orbit_cameras([0, 45, 90, 180, 270, 315], [0] * 6),
                          64)
@@ -99,7 +101,7 @@ def test_restore_coverage_does_not_grow_where_views_see_through():
     hull_sdf = silhouette_sdf(views, world, distances)
     depths = _depth_maps(views, v, f)
     fused = fuse(views, world, depths, views.mask.astype(np.float64), hull_sdf,
-                 DEFAULT.truncation_voxels * voxel, DEFAULT)
+                 DEFAULT.truncation_voxels * voxel, replace(DEFAULT, thin_voxels=0.0))
 
     def shell_error(config):
         """Fine voxels from the restored surface's vertices (n,) to the shell."""

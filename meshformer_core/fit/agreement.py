@@ -30,23 +30,33 @@ def map_points(depth, pixels, camera):
     return camera_to_world(origins + rays * depth[pixels[:, 0], pixels[:, 1], None], camera.c2w)
 
 
-def disagreement(points, normals, other_maps, camera, tolerance, min_facing):
-    """How far points (s, 3) world, with unit world normals (s, 3) (None: all count), lie from
-    each of another view's depth maps (m, h, w) in that view (camera).
-
-    Only points in the image whose normal faces the camera (cosine > min_facing) are compared,
-    and only where the map has a depth. Returns misfit (m, s) float64, the squared depth
-    difference over tolerance^2 (metres), at most 1 (occlusions and contours), 0 where not
-    compared, and compared (m, s) bool."""
+def facing_pixels(points, normals, camera, min_facing):
+    """Where a camera sees points (s, 3) world with unit world normals (s, 3) (None: all count):
+    pixel row (s,) and col (s,) int64 (0 where unused), depth z (s,) and use (s,) bool: in the
+    image, in front of the camera and with the normal facing it (cosine > min_facing)."""
     xy, z = project(points, camera)
     col, row = np.floor(xy[:, 0]).astype(np.int64), np.floor(xy[:, 1]).astype(np.int64)
     use = (col >= 0) & (col < camera.w) & (row >= 0) & (row < camera.h) & (z > 0)
     if normals is not None:
         use &= np.einsum("ij,ij->i", normals, directions_to_camera(points, camera)) > min_facing
-    seen = other_maps[:, np.where(use, row, 0), np.where(use, col, 0)]
-    compared = use[None] & np.isfinite(seen)
-    misfit = np.minimum(((z[None] - np.where(compared, seen, 0.0)) / tolerance) ** 2, 1.0)
+    return np.where(use, row, 0), np.where(use, col, 0), z, use
+
+
+def depth_misfit(z, seen, use, tolerance):
+    """Depths z (s,) against a map's depths seen (..., s) at the same pixels (inf: none), where
+    use (s,): misfit (..., s) float64, the squared difference over tolerance^2 (metres), at most 1
+    (occlusions and contours), 0 where not compared, and compared (..., s) bool."""
+    compared = use & np.isfinite(seen)
+    misfit = np.minimum(((z - np.where(compared, seen, 0.0)) / tolerance) ** 2, 1.0)
     return np.where(compared, misfit, 0.0), compared
+
+
+def disagreement(points, normals, other_maps, camera, tolerance, min_facing):
+    """How far points (s, 3) world, with unit world normals (s, 3) (None: all count), lie from
+    each of another view's depth maps (m, h, w) in that view (camera): misfit (m, s) and
+    compared (m, s) of `depth_misfit`, for the points that `facing_pixels` lets the view see."""
+    row, col, z, use = facing_pixels(points, normals, camera, min_facing)
+    return depth_misfit(z, other_maps[:, row, col], use, tolerance)
 
 
 def pair_costs(views, candidates, pixels, tolerance, min_facing):
@@ -59,7 +69,7 @@ def pair_costs(views, candidates, pixels, tolerance, min_facing):
     cost, count = np.zeros((n, m, n, m)), np.zeros((n, m, n, m))
     stacked = [np.stack(c) for c in candidates]
     for k in range(n):
-        normals = _normals_at(views, k, pixels[k])
+        normals = normals_at(views, k, pixels[k])
         for a, depth in enumerate(candidates[k]):
             points = map_points(depth, pixels[k], views.camera(k))
             for j in range(n):
@@ -71,7 +81,7 @@ def pair_costs(views, candidates, pixels, tolerance, min_facing):
     return cost + cost.transpose(2, 3, 0, 1), count + count.transpose(2, 3, 0, 1)
 
 
-def _normals_at(views, k, pixels):
+def normals_at(views, k, pixels):
     """View k's world normals (s, 3) at pixels (s, 2), or None if it has no normal map."""
     return views.normal[k][pixels[:, 0], pixels[:, 1]] if views.has_normal[k] else None
 

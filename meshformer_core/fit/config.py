@@ -155,14 +155,39 @@ class FitConfig:
     sample_seed: int = 0
     """seed of the scale search's pixel sample (fixed: a reconstruction is reproducible)."""
 
+    # --- pieces of the first round's maps (pieces.py) --------------------------------------------
+    piece_sweeps: int = 2
+    """sweeps over the views in which each piece of a first-round map may move on its own
+    (pieces.place_pieces); 0 turns the pieces off."""
+    piece_crease_cos: float = 0.95
+    """cosine between neighbouring pixels' normals under which the pieces' integration cuts the
+    pair (about 18 degrees: creases and the rims of openings alike)."""
+    piece_min_share: float = 0.02
+    """share of the image's pixels under which a piece stays where the chosen map puts it
+    (smaller ones, a thin plate's edge seen edge-on, are too easily fooled)."""
+    piece_search_voxels: int = 64
+    """fine voxels of depth (+-) over which a piece is searched along its rays."""
+    piece_outside: float = 0.02
+    """share of a piece's points beyond the least that a searched offset may put outside the
+    other views' silhouette cones."""
+    piece_gain: float = 1.5
+    """factor by which a piece's support at the best offset must beat its support in place for
+    it to move (the first time; once moved, any gain)."""
+    piece_min_support: float = 20.0
+    """support (agreeing comparisons) that a piece's best offset must reach, whatever its support
+    in place."""
+    piece_samples: int = 2000
+    """pixels of a piece that judge its offsets."""
+
     # --- fusion and coverage (fusion.py) ---------------------------------------------------------
     truncation_voxels: float = 3.0
     """half-width of the truncated SDF band, in fine voxels."""
-    thin_voxels: float = 0.0
+    thin_voxels: float = 2.0
     """fine voxels: thickness of the slab that a wall seen from both sides becomes (fuse); 0 turns
-    the thin-shell model off. Off in the presets: at 2.0 it lifted bowl_shell's F from 0.894 to
-    0.928 but lowered shell_house's from 0.725 to 0.715 (docs/decisions.md, "Sixth session: thin
-    and open shapes"), and no preset may trade one mesh for another."""
+    the thin-shell model off. On since the pieces (pieces.py) place the inside of an opening:
+    with the walls seen from both sides at last, their mean was holes (docs/decisions.md,
+    "Eleventh session"; the sixth session had it off, when those maps sat on the hull's
+    closure)."""
     hull_prior_weight: float = 0.05
     """weight of the hull's SDF beside the views' cosine-weighted depths (it alone decides where
     no view observes)."""

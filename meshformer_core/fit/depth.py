@@ -19,6 +19,7 @@ origins o and directions r with r_z = -1, so the point at depth z on a pixel's r
 import numpy as np
 import scipy.sparse as sp
 from scipy import ndimage
+from scipy.sparse.csgraph import connected_components
 from scipy.sparse.linalg import spsolve
 
 from meshformer_core.fit.agreement import choose_maps
@@ -123,16 +124,11 @@ def _solve_depth(diff, weight, step, mu, target):
     return spsolve(lhs, diff.T @ (weight * step) + mu * target)
 
 
-def integrate_normals(normals_cam, mask, anchor, camera, anchor_weight,
-                      config: FitConfig = DEFAULT):
-    """A view's depth map from its normal map.
-
-    normals_cam (h, w, 3) unit camera-space normals, mask (h, w) bool, anchor (h, w) depth of the
-    current surface estimate (inf where it misses), camera the view's cameras.Camera (its w x h
-    is the mask's), anchor_weight the per-pixel weight of the anchor relative to one neighbour
-    equation. Returns depth (h, w) float64 (inf off the mask) and
-    confidence (h, w) in [0, 1], the cosine between the normal and the ray.
-    """
+def _integrate(normals_cam, mask, anchor, camera, anchor_weight, config: FitConfig,
+               crease_cos=None):
+    """`integrate_normals`, with neighbour pairs whose normals' cosine is under crease_cos also
+    cut (None: none). Returns depth (h, w), confidence (h, w), and the pairs as flat pixel indices
+    a (q,), b (q,) with their weights (q,)."""
     h, w = mask.shape
     origins, rays = (r.reshape(-1, 3) for r in camera_rays(camera))
     normals = normals_cam.reshape(-1, 3).astype(np.float64)
@@ -145,6 +141,8 @@ def integrate_normals(normals_cam, mask, anchor, camera, anchor_weight,
     step, weight = _pair_equations(normals, origins, rays,
                                    np.where(mask.reshape(-1), anchor_x, np.nan), a, b, camera,
                                    config)
+    if crease_cos is not None:
+        weight = np.where(np.einsum("ij,ij->i", normals[a], normals[b]) < crease_cos, 0.0, weight)
     n = len(pixels)
     diff = sp.csr_matrix((np.concatenate([-np.ones(len(a)), np.ones(len(a))]),
                           (np.concatenate([np.arange(len(a))] * 2),
@@ -154,32 +152,80 @@ def integrate_normals(normals_cam, mask, anchor, camera, anchor_weight,
     depth = np.full(h * w, np.inf)
     depth[pixels] = x if camera.orthographic else np.exp(x)
     cos = np.clip(-np.einsum("ij,ij->i", normals, rays) / np.linalg.norm(rays, axis=1), 0, 1)
-    return depth.reshape(h, w), np.where(mask.reshape(-1), cos, 0.0).reshape(h, w)
+    return (depth.reshape(h, w), np.where(mask.reshape(-1), cos, 0.0).reshape(h, w),
+            a, b, weight)
+
+
+def integrate_normals(normals_cam, mask, anchor, camera, anchor_weight,
+                      config: FitConfig = DEFAULT):
+    """A view's depth map from its normal map.
+
+    normals_cam (h, w, 3) unit camera-space normals, mask (h, w) bool, anchor (h, w) depth of the
+    current surface estimate (inf where it misses), camera the view's cameras.Camera (its w x h
+    is the mask's), anchor_weight the per-pixel weight of the anchor relative to one neighbour
+    equation. Returns depth (h, w) float64 (inf off the mask) and
+    confidence (h, w) in [0, 1], the cosine between the normal and the ray.
+    """
+    return _integrate(normals_cam, mask, anchor, camera, anchor_weight, config)[:2]
+
+
+def integrate_pieces(normals_cam, mask, anchor, camera, anchor_weight,
+                     config: FitConfig = DEFAULT):
+    """A view's depth map integrated in pieces: `integrate_normals` with the neighbour pairs
+    across creases also cut (normals' cosine under config.piece_crease_cos), so that every face
+    of a box, and the inside of an opening beside the rim that hides it, is a piece whose shape
+    the normals fix and whose depth only the anchor sets. Returns depth (h, w) and labels (h, w)
+    int64, the piece of each mask pixel (-1 off the mask): the connected parts of the pairs
+    that keep weight."""
+    h, w = mask.shape
+    depth, _, a, b, weight = _integrate(normals_cam, mask, anchor, camera, anchor_weight, config,
+                                        config.piece_crease_cos)
+    pixels = np.flatnonzero(mask)
+    index = np.full(h * w, -1)
+    index[pixels] = np.arange(len(pixels))
+    linked = weight > 0
+    graph = sp.coo_matrix((np.ones(linked.sum()), (index[a[linked]], index[b[linked]])),
+                          shape=(len(pixels), len(pixels)))
+    labels = np.full(h * w, -1)
+    labels[pixels] = connected_components(graph, directed=False)[1]
+    return depth, labels.reshape(h, w)
+
+
+def silhouette_misfits(views, k, depth, distances, pixels, offsets, config: FitConfig = DEFAULT):
+    """How far view k's depth map (h, w), moved along its rays by each of offsets (o,)
+    (`shift_depth`), leaves the other views' silhouette cones, judged at pixels (s, 2) (row, col)
+    of its mask with config.scale_slack_pixels of slack (the masks are known to a pixel): the
+    mean squared distance outside them (o,) m^2 and the share of the points outside (o,).
+    distances (n, h, w) from silhouette_distance."""
+    others = [j for j in range(views.n) if j != k]
+    if not others:
+        return np.zeros(len(offsets)), np.zeros(len(offsets))
+    camera = views.camera(k)
+    origins, rays = (r[pixels[:, 0], pixels[:, 1]] for r in camera_rays(camera))
+    sampled = depth[pixels[:, 0], pixels[:, 1]]
+    cam = origins + rays * sampled[:, None]
+    slack = pixels_to_metres(config.scale_slack_pixels, sampled, camera)
+    # All offsets in one call: (offsets, samples, 3) world points.
+    world = camera_to_world(shift_points(cam[None], offsets[:, None], camera), camera.c2w)
+    cones = silhouette_sdf(views.subset(others), world.reshape(-1, 3),
+                           distances[others]).reshape(len(offsets), -1)
+    outside = np.maximum(cones - slack[None], 0.0)
+    return np.mean(outside ** 2, axis=1), np.mean(outside > 0.0, axis=1)
 
 
 def silhouette_scale(views, k, depth, distances, pixels, config: FitConfig = DEFAULT):
     """Offset (scalar, applied by `shift_depth`) of view k's depth map (h, w) that best fits the
     other views' silhouettes, and the misfit there (mean squared distance outside the other
-    cones, m^2), judged at pixels (s, 2) (row, col) of its mask. Integrated normals fix a view's
-    surface up to a scale about a perspective camera's centre (up to a shift along an
-    orthographic camera's axis); anchored to a hull that bulges towards the cameras it comes out
-    too near. Moving it moves its points across the other views' masks, and only the right
-    offset keeps them all inside: the offset minimising the misfit (a 1-D search) is taken."""
-    others = [j for j in range(views.n) if j != k]
-    if not others:
+    cones, m^2, `silhouette_misfits`), judged at pixels (s, 2) (row, col) of its mask. Integrated
+    normals fix a view's surface up to a scale about a perspective camera's centre (up to a shift
+    along an orthographic camera's axis); anchored to a hull that bulges towards the cameras it
+    comes out too near. Moving it moves its points across the other views' masks, and only the
+    right offset keeps them all inside: the offset minimising the misfit (a 1-D search) is
+    taken."""
+    if views.n < 2:
         return 0.0, 0.0
     offsets = np.linspace(-config.scale_range, config.scale_range, config.scale_steps)
-    camera = views.camera(k)
-    origins, rays = (r[pixels[:, 0], pixels[:, 1]] for r in camera_rays(camera))
-    sampled = depth[pixels[:, 0], pixels[:, 1]]
-    cam = origins + rays * sampled[:, None]
-    # Within a pixel of a cone counts as inside: the masks are only known to a pixel.
-    slack = pixels_to_metres(config.scale_slack_pixels, sampled, camera)
-    # All candidates in one call: (offsets, samples, 3) world points.
-    world = camera_to_world(shift_points(cam[None], offsets[:, None], camera), camera.c2w)
-    cones = silhouette_sdf(views.subset(others), world.reshape(-1, 3),
-                           distances[others]).reshape(len(offsets), -1)
-    penalties = np.mean(np.maximum(cones - slack[None], 0.0) ** 2, axis=1)
+    penalties, _ = silhouette_misfits(views, k, depth, distances, pixels, offsets, config)
     # Pushed deeper, a surface stays inside the cones until it leaves through the far side, so the
     # penalty is flat beyond the right offset: take the smallest offset that reaches the minimum
     # (within the silhouettes' pixel noise), i.e. the least push back that the masks demand.

@@ -8,7 +8,9 @@ SDF. The SDF is fitted to the views in rounds (`fit_fields`); each round
   2. integrates each view's normal map into a depth map and moves it along its rays (rescales
      about a perspective camera, shifts along an orthographic one) to fit the other views'
      silhouettes (depth.py); in the first round each map is also put against the hull, and
-     the views' candidates are chosen by agreement with each other (agreement.py),
+     the views' candidates are chosen by agreement with each other (agreement.py), and
+     each piece of a map (a face, the inside of an opening) may then move on its own to
+     where the other views agree with it (pieces.py),
   3. fuses the depth maps into the lattice as a truncated SDF, intersected with the hull, and
      grows it back where it leaves mask pixels uncovered, but never where two views see through
      to their maps (fusion.py).
@@ -40,6 +42,7 @@ from meshformer_core.fit.config import DEFAULT, FitConfig
 from meshformer_core.fit.depth import view_depths
 from meshformer_core.fit.fusion import fuse, restore_coverage
 from meshformer_core.fit.grid import SparseGrid, band_grid, deep_inside, extract_surface
+from meshformer_core.fit.pieces import place_pieces
 from meshformer_core.fit.register import register_views
 from meshformer_core.fit.silhouettes import fit_silhouettes
 from meshformer_core.geometry.meshops import taubin_smooth, tangential_relax, undo_folds
@@ -88,6 +91,8 @@ def fit_fields(views, coarse, sparse: SparseGrid, config: FitConfig = DEFAULT, p
         # and chosen by agreement between the views (depth.view_depths).
         voxel = sparse.grid.voxel_size if r == 0 and config.agreement_voxels > 0 else None
         depths, conf = view_depths(views, vertices, faces, weights, distances, config, voxel)
+        if voxel is not None and config.piece_sweeps > 0:
+            depths = place_pieces(views, depths, vertices, faces, distances, voxel, config)
         sdf = fuse(views, world, depths, conf, hull_sdf, truncation, config)
         sdf, vertices, faces = restore_coverage(views, points, sdf, hull_sdf, sparse, distances,
                                                 depths, config)
