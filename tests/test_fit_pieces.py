@@ -42,7 +42,7 @@ def open_box():
 
 def test_pieces_place_the_inside_of_an_opening(open_box):
     # Without the pieces the views into the box keep their maps on the hull's closure over the
-    # opening, a phantom lid (measured F 0.84); with them the inside is where the box is (0.92).
+    # opening, a phantom lid (measured F 0.88); with them the inside is where the box is (0.95).
     truth, views = open_box
     with_pieces = _fscore(*_geometry(views, config.FAST), truth)
     without = _fscore(*_geometry(views, NO_PIECES), truth)
