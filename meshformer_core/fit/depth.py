@@ -63,6 +63,14 @@ def shift_points(points_cam, offset, camera):
     return np.exp(offset) * points_cam
 
 
+def moved_points(depth, pixels, offsets, camera):
+    """World points (o, s, 3) of a depth map (h, w) at pixels (s, 2) (row, col), moved along
+    their rays by each of offsets (o,) as `shift_depth` moves the map."""
+    origins, rays = (r[pixels[:, 0], pixels[:, 1]] for r in camera_rays(camera))
+    cam = origins + rays * depth[pixels[:, 0], pixels[:, 1], None]
+    return camera_to_world(shift_points(cam[None], offsets[:, None], camera), camera.c2w)
+
+
 def _pairs(mask: np.ndarray):
     """Neighbouring mask pixel pairs as flat pixel indices (a (q,), b (q,)): right and down."""
     h, w = mask.shape
@@ -127,8 +135,8 @@ def _solve_depth(diff, weight, step, mu, target):
 def _integrate(normals_cam, mask, anchor, camera, anchor_weight, config: FitConfig,
                crease_cos=None):
     """`integrate_normals`, with neighbour pairs whose normals' cosine is under crease_cos also
-    cut (None: none). Returns depth (h, w), confidence (h, w), and the pairs as flat pixel indices
-    a (q,), b (q,) with their weights (q,)."""
+    cut (None: none). Returns depth (h, w), confidence (h, w), and the neighbour pairs as indices
+    a (q,), b (q,) into the mask's pixels (row-major order) with their weights (q,)."""
     h, w = mask.shape
     origins, rays = (r.reshape(-1, 3) for r in camera_rays(camera))
     normals = normals_cam.reshape(-1, 3).astype(np.float64)
@@ -153,7 +161,7 @@ def _integrate(normals_cam, mask, anchor, camera, anchor_weight, config: FitConf
     depth[pixels] = x if camera.orthographic else np.exp(x)
     cos = np.clip(-np.einsum("ij,ij->i", normals, rays) / np.linalg.norm(rays, axis=1), 0, 1)
     return (depth.reshape(h, w), np.where(mask.reshape(-1), cos, 0.0).reshape(h, w),
-            a, b, weight)
+            index[a], index[b], weight)
 
 
 def integrate_normals(normals_cam, mask, anchor, camera, anchor_weight,
@@ -177,18 +185,14 @@ def integrate_pieces(normals_cam, mask, anchor, camera, anchor_weight,
     the normals fix and whose depth only the anchor sets. Returns depth (h, w) and labels (h, w)
     int64, the piece of each mask pixel (-1 off the mask): the connected parts of the pairs
     that keep weight."""
-    h, w = mask.shape
     depth, _, a, b, weight = _integrate(normals_cam, mask, anchor, camera, anchor_weight, config,
                                         config.piece_crease_cos)
-    pixels = np.flatnonzero(mask)
-    index = np.full(h * w, -1)
-    index[pixels] = np.arange(len(pixels))
     linked = weight > 0
-    graph = sp.coo_matrix((np.ones(linked.sum()), (index[a[linked]], index[b[linked]])),
-                          shape=(len(pixels), len(pixels)))
-    labels = np.full(h * w, -1)
-    labels[pixels] = connected_components(graph, directed=False)[1]
-    return depth, labels.reshape(h, w)
+    count = int(mask.sum())
+    graph = sp.coo_matrix((np.ones(linked.sum()), (a[linked], b[linked])), shape=(count, count))
+    labels = np.full(mask.shape, -1)
+    labels[mask] = connected_components(graph, directed=False)[1]
+    return depth, labels
 
 
 def silhouette_misfits(views, k, depth, distances, pixels, offsets, config: FitConfig = DEFAULT):
@@ -201,12 +205,9 @@ def silhouette_misfits(views, k, depth, distances, pixels, offsets, config: FitC
     if not others:
         return np.zeros(len(offsets)), np.zeros(len(offsets))
     camera = views.camera(k)
-    origins, rays = (r[pixels[:, 0], pixels[:, 1]] for r in camera_rays(camera))
-    sampled = depth[pixels[:, 0], pixels[:, 1]]
-    cam = origins + rays * sampled[:, None]
-    slack = pixels_to_metres(config.scale_slack_pixels, sampled, camera)
+    slack = pixels_to_metres(config.scale_slack_pixels, depth[pixels[:, 0], pixels[:, 1]], camera)
     # All offsets in one call: (offsets, samples, 3) world points.
-    world = camera_to_world(shift_points(cam[None], offsets[:, None], camera), camera.c2w)
+    world = moved_points(depth, pixels, offsets, camera)
     cones = silhouette_sdf(views.subset(others), world.reshape(-1, 3),
                            distances[others]).reshape(len(offsets), -1)
     outside = np.maximum(cones - slack[None], 0.0)

@@ -33,11 +33,10 @@ from meshformer_core.fit.config import DEFAULT, FitConfig
 from meshformer_core.fit.depth import (
     depth_unit,
     integrate_pieces,
+    moved_points,
     shift_depth,
-    shift_points,
     silhouette_misfits,
 )
-from meshformer_core.geometry.cameras import camera_rays, camera_to_world
 from meshformer_core.geometry.raster import rasterize
 
 
@@ -49,10 +48,7 @@ def support(views, k, depth, pixels, maps, offsets, tolerance, min_facing):
     normals face the other view). Returns (o,) float64, the comparisons made minus their summed
     misfits: occlusions and contours (misfit 1) count for nothing."""
     camera = views.camera(k)
-    rows, cols = pixels[k][:, 0], pixels[k][:, 1]
-    origins, rays = (r[rows, cols] for r in camera_rays(camera))
-    moved = camera_to_world(shift_points((origins + rays * depth[rows, cols, None])[None],
-                                         offsets[:, None], camera), camera.c2w).reshape(-1, 3)
+    moved = moved_points(depth, pixels[k], offsets, camera).reshape(-1, 3)
     normals = normals_at(views, k, pixels[k])
     normals = None if normals is None else np.tile(normals, (len(offsets), 1))
     total = np.zeros(len(offsets))
