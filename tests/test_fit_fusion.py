@@ -6,7 +6,13 @@ from shape_helpers import ellipsoid, ellipsoid_error, facing_views, hemisphere_s
 
 from meshformer_core.fit.coarse import grid_for_views, silhouette_distance, silhouette_sdf, visual_hull
 from meshformer_core.fit.config import DEFAULT
-from meshformer_core.fit.fusion import fuse, restore_coverage, seen_through, uncovered_points
+from meshformer_core.fit.fusion import (
+    PointPixels,
+    fuse,
+    restore_coverage,
+    seen_through,
+    uncovered_points,
+)
 from meshformer_core.fit.grid import band_grid, extract_surface
 from meshformer_core.geometry.cameras import standard_rig
 from meshformer_core.geometry.mesh import Mesh
@@ -40,8 +46,8 @@ def test_restore_coverage_grows_a_carved_part_back_inside_the_hull():
 
     def uncovered(sdf):
         vertices, faces = extract_surface(points, sdf, sparse, MIN)
-        return uncovered_points(views, world, vertices, faces, distances, hull_sdf,
-                                     sparse.grid.voxel_size)[0].sum()
+        return uncovered_points(views, PointPixels(views, world), vertices, faces, distances,
+                                hull_sdf, sparse.grid.voxel_size)[0].sum()
 
     restored, vertices, faces = restore_coverage(views, points, carved, hull_sdf, sparse,
                                                       distances, depths)
@@ -67,7 +73,7 @@ def test_seen_through_needs_two_views_inside_their_masks():
     views = render_view_set(Mesh(v, f), standard_rig(64))
     distances = np.stack([silhouette_distance(m) for m in views.mask])
     depths = _depth_maps(views, v, f)
-    centre, margin = np.zeros((1, 3)), 0.05
+    centre, margin = PointPixels(views, np.zeros((1, 3))), 0.05
     # The centre lies 0.25-0.45 behind every view's surface: no view sees through it.
     assert not seen_through(views, centre, depths, distances, margin, DEFAULT)[0]
     pushed = depths.copy()
@@ -100,8 +106,8 @@ def test_restore_coverage_does_not_grow_where_views_see_through():
     voxel = sparse.grid.voxel_size
     hull_sdf = silhouette_sdf(views, world, distances)
     depths = _depth_maps(views, v, f)
-    fused = fuse(views, world, depths, views.mask.astype(np.float64), hull_sdf,
-                 DEFAULT.truncation_voxels * voxel, replace(DEFAULT, thin_voxels=0.0))
+    fused = fuse(views, PointPixels(views, world), depths, views.mask.astype(np.float64),
+                 hull_sdf, DEFAULT.truncation_voxels * voxel, replace(DEFAULT, thin_voxels=0.0))
 
     def shell_error(config):
         """Fine voxels from the restored surface's vertices (n,) to the shell."""
@@ -135,12 +141,13 @@ def test_fuse_makes_a_wall_seen_from_both_sides_a_thin_slab():
     points = np.stack([np.zeros_like(z), np.zeros_like(z), z], axis=1)
     hull_sdf = np.full(len(points), -1.0)
     thin = replace(DEFAULT, thin_voxels=2.0)
-    sdf = fuse(views, points, depths, conf, hull_sdf, 3 * voxel, thin)
+    projected = PointPixels(views, points)
+    sdf = fuse(views, projected, depths, conf, hull_sdf, 3 * voxel, thin)
     half = 0.5 * thin.thin_voxels * voxel
     # Inside the slab (|z| < half its thickness), outside beyond, on both sides alike.
     near = np.abs(z) < 2.5 * voxel
     np.testing.assert_allclose(sdf[near], np.abs(z[near]) - half, atol=1e-3)
     assert np.all(sdf[~near] > 0)
     # Without the thin model the two sides cancel: near the wall the SDF is only the prior's tilt.
-    flat = fuse(views, points, depths, conf, hull_sdf, 3 * voxel, replace(DEFAULT, thin_voxels=0))
+    flat = fuse(views, projected, depths, conf, hull_sdf, 3 * voxel, replace(DEFAULT, thin_voxels=0))
     assert np.all(np.abs(flat[near]) < 0.2 * half)

@@ -40,7 +40,7 @@ from meshformer_core.fit.coarse import (
 from meshformer_core.fit.appearance import estimate_gains, remove_gains
 from meshformer_core.fit.config import DEFAULT, FitConfig
 from meshformer_core.fit.depth import view_depths
-from meshformer_core.fit.fusion import fuse, restore_coverage
+from meshformer_core.fit.fusion import PointPixels, fuse, restore_coverage
 from meshformer_core.fit.grid import SparseGrid, band_grid, deep_inside, extract_surface
 from meshformer_core.fit.pieces import place_pieces
 from meshformer_core.fit.register import register_views
@@ -81,7 +81,7 @@ def fit_fields(views, coarse, sparse: SparseGrid, config: FitConfig = DEFAULT, p
     if distances is None:
         distances = np.stack([silhouette_distance(m) for m in views.mask])
     points, hull_sdf = _hull_fields(views, coarse, sparse, distances, config)
-    world = sparse.world(points)
+    projected = PointPixels(views, sparse.world(points))
     truncation = config.truncation_voxels * sparse.grid.voxel_size
     sdf = hull_sdf
     vertices, faces = extract_surface(points, sdf, sparse, config.min_component)
@@ -93,9 +93,9 @@ def fit_fields(views, coarse, sparse: SparseGrid, config: FitConfig = DEFAULT, p
         depths, conf = view_depths(views, vertices, faces, weights, distances, config, voxel)
         if voxel is not None and config.piece_sweeps > 0:
             depths = place_pieces(views, depths, vertices, faces, distances, voxel, config)
-        sdf = fuse(views, world, depths, conf, hull_sdf, truncation, config)
+        sdf = fuse(views, projected, depths, conf, hull_sdf, truncation, config)
         sdf, vertices, faces = restore_coverage(views, points, sdf, hull_sdf, sparse, distances,
-                                                depths, config)
+                                                depths, config, projected)
         if progress:
             progress((r + 1) / config.rounds, f"round {r + 1} of {config.rounds}")
     return Fields(points, sdf, hull_sdf, sparse)

@@ -17,19 +17,38 @@ from meshformer_core.geometry.cameras import project
 from meshformer_core.geometry.raster import coverage
 
 
-def _pixels(views, k, world_points):
-    """The pixel (row (p,), col (p,) int64, clipped to the image) of world points (p, 3) in view
-    k, their depth (p,) and inside (p,) bool: in front of the camera and within the image."""
-    xy, depth = project(world_points, views.camera(k))
-    col = np.floor(xy[:, 0]).astype(np.int64)
-    row = np.floor(xy[:, 1]).astype(np.int64)
-    inside = (col >= 0) & (col < views.w) & (row >= 0) & (row < views.h) & (depth > 0)
-    return np.clip(row, 0, views.h - 1), np.clip(col, 0, views.w - 1), depth, inside
+class PointPixels:
+    """World points (p, 3) seen by every view of a view set: each view's projection is computed
+    on first use and kept, since the fit projects the same lattice points in every round (into
+    the fusion, the see-through test and each step of the coverage growth)."""
+
+    def __init__(self, views, world_points: np.ndarray):
+        self.views = views
+        self.world_points = world_points
+        self._cache = {}
+
+    def __len__(self) -> int:
+        return len(self.world_points)
+
+    def __call__(self, k: int):
+        """View k's pixel of every point as a flat index (p,) int64 into its h * w pixels
+        (clipped to the image), the points' depth (p,) float64 and inside (p,) bool: in front of
+        the camera and within the image."""
+        if k not in self._cache:
+            views = self.views
+            xy, depth = project(self.world_points, views.camera(k))
+            col = np.floor(xy[:, 0]).astype(np.int64)
+            row = np.floor(xy[:, 1]).astype(np.int64)
+            inside = (col >= 0) & (col < views.w) & (row >= 0) & (row < views.h) & (depth > 0)
+            flat = np.clip(row, 0, views.h - 1) * views.w + np.clip(col, 0, views.w - 1)
+            self._cache[k] = (flat, depth, inside)
+        return self._cache[k]
 
 
-def fuse(views, world_points, depths, conf, hull_sdf, truncation, config: FitConfig = DEFAULT):
-    """Truncated SDF (p,) of the depth maps (n, h, w) with confidences (n, h, w) at world points
-    (p, 3), negative inside.
+def fuse(views, projected: PointPixels, depths, conf, hull_sdf, truncation,
+         config: FitConfig = DEFAULT):
+    """Truncated SDF (p,) of the depth maps (n, h, w) with confidences (n, h, w) at the points
+    of `projected` (p of them), negative inside.
 
     Per view, a point in the mask whose depth is within `truncation` (metres) behind the map's,
     or anywhere in front, observes the clipped difference (map - point depth) with the pixel's
@@ -46,21 +65,21 @@ def fuse(views, world_points, depths, conf, hull_sdf, truncation, config: FitCon
     the normal, and noise that splits them keeps the mean.
     """
     total = config.hull_prior_weight * np.clip(hull_sdf, -truncation, truncation)
-    weight = np.full(len(world_points), config.hull_prior_weight)
-    nearest = np.full(len(world_points), np.inf)
-    normal_front = np.zeros((len(world_points), 3))
-    normal_behind = np.zeros((len(world_points), 3))
+    weight = np.full(len(projected), config.hull_prior_weight)
+    nearest = np.full(len(projected), np.inf)
+    normal_front = np.zeros((len(projected), 3))
+    normal_behind = np.zeros((len(projected), 3))
     for k in range(views.n):
-        row, col, d, inside = _pixels(views, k, world_points)
-        observed = depths[k][row, col]
+        pixel, d, inside = projected(k)
+        observed = depths[k].reshape(-1)[pixel]
         sd = observed - d
         use = inside & np.isfinite(observed) & (sd > -truncation)
-        w = np.where(use, conf[k][row, col], 0.0)
+        w = np.where(use, conf[k].reshape(-1)[pixel], 0.0)
         total += w * np.clip(np.where(use, sd, 0.0), -truncation, truncation)
         weight += w
         near = use & (sd < truncation)
         nearest = np.where(near, np.minimum(nearest, np.abs(sd)), nearest)
-        weighted_normal = (w * near)[:, None] * views.normal[k][row, col]
+        weighted_normal = (w * near)[:, None] * views.normal[k].reshape(-1, 3)[pixel]
         normal_front += np.where((sd > 0)[:, None], weighted_normal, 0.0)
         normal_behind += np.where((sd <= 0)[:, None], weighted_normal, 0.0)
     thin = (np.einsum("ij,ij->i", normal_front, normal_behind) < 0.0) & (config.thin_voxels > 0)
@@ -69,25 +88,26 @@ def fuse(views, world_points, depths, conf, hull_sdf, truncation, config: FitCon
     return np.maximum(sdf, hull_sdf)
 
 
-def seen_through(views, world_points, depths, distances, margin, config: FitConfig = DEFAULT):
+def seen_through(views, projected: PointPixels, depths, distances, margin,
+                 config: FitConfig = DEFAULT):
     """Points (p,) bool that at least config.empty_views views with normal maps see through:
     the point projects more than config.coverage_inset pixels inside the view's mask outline
     (distances (n, h, w) from silhouette_distance) and lies more than `margin` metres in front of
-    its depth map (depths (n, h, w), inf where none) there. world_points (p, 3) world."""
-    empty = np.zeros(len(world_points), dtype=np.int64)
+    its depth map (depths (n, h, w), inf where none) there. projected: the points (p of them)."""
+    empty = np.zeros(len(projected), dtype=np.int64)
     for k in range(views.n):
         if not views.has_normal[k]:
             continue
-        row, col, d, inside = _pixels(views, k, world_points)
-        observed = depths[k][row, col]
+        pixel, d, inside = projected(k)
+        observed = depths[k].reshape(-1)[pixel]
         empty += inside & np.isfinite(observed) & (observed - d > margin) \
-            & (distances[k][row, col] < -config.coverage_inset)
+            & (distances[k].reshape(-1)[pixel] < -config.coverage_inset)
     return empty >= config.empty_views
 
 
-def uncovered_points(views, world_points, vertices, faces, distances, hull_sdf, depth_band,
-                     indices=None, config: FitConfig = DEFAULT):
-    """Lattice points (p, 3) world to grow back: in one of the views `indices` (None: all), those
+def uncovered_points(views, projected: PointPixels, vertices, faces, distances, hull_sdf,
+                     depth_band, indices=None, config: FitConfig = DEFAULT):
+    """The points of `projected` to grow back: in one of the views `indices` (None: all), those
     that project into a mask pixel that the surface (vertices, faces) does not cover, more than
     config.coverage_inset pixels inside the mask outline (distances (n, h, w) from
     silhouette_distance), and that lie in the deepest part of the hull along their ray: hull_sdf
@@ -97,7 +117,7 @@ def uncovered_points(views, world_points, vertices, faces, distances, hull_sdf, 
     inflate surfaces it passes near (ridges along the edges of the uncovered region), growing
     its deepest part restores the lost part from its core. Returns lost (p,) bool and the views
     (list of ints) that have such pixels."""
-    lost = np.zeros(len(world_points), dtype=bool)
+    lost = np.zeros(len(projected), dtype=bool)
     open_views = []
     block_size = config.coverage_block
     blocks_x = -(-views.w // block_size)
@@ -107,9 +127,10 @@ def uncovered_points(views, world_points, vertices, faces, distances, hull_sdf, 
         if not uncovered.any():
             continue
         open_views.append(k)
-        row, col, depth, _ = _pixels(views, k, world_points)
-        on_ray = np.flatnonzero(uncovered[row, col] & (depth > 0))
-        block = (row[on_ray] // block_size) * blocks_x + col[on_ray] // block_size
+        pixel, depth, _ = projected(k)
+        on_ray = np.flatnonzero(uncovered.reshape(-1)[pixel] & (depth > 0))
+        row, col = np.divmod(pixel[on_ray], views.w)
+        block = (row // block_size) * blocks_x + col // block_size
         deepest = np.full(blocks_x * (-(-views.h // block_size)), np.inf)
         np.minimum.at(deepest, block, hull_sdf[on_ray])
         lost[on_ray[hull_sdf[on_ray] <= deepest[block] + depth_band]] = True
@@ -117,7 +138,7 @@ def uncovered_points(views, world_points, vertices, faces, distances, hull_sdf, 
 
 
 def restore_coverage(views, points, sdf, hull_sdf, sparse: SparseGrid, distances, depths,
-                     config: FitConfig = DEFAULT):
+                     config: FitConfig = DEFAULT, projected=None):
     """The fused SDF (p,) grown back, one fine voxel at a time (at most config.grow_steps) and
     never beyond the hull (hull_sdf (p,)), where its surface leaves mask pixels uncovered. Every
     ray through a mask hits the object, so an uncovered pixel was carved by wrong depth maps: thin
@@ -126,18 +147,19 @@ def restore_coverage(views, points, sdf, hull_sdf, sparse: SparseGrid, distances
     edge-on, a flat face's hull is a wedge) out. But the hull's deepest part along a ray can be
     empty space (inside a bowl, under a roof): points that config.empty_views views see through
     to their depth maps (depths (n, h, w), `seen_through`) are never grown. points (p, 3) int64
-    lattice points of `sparse`. Returns (sdf (p,), vertices, faces) with the surface extracted
-    from the result."""
-    world = sparse.world(points)
+    lattice points of `sparse`; projected, their PointPixels (None: made here). Returns
+    (sdf (p,), vertices, faces) with the surface extracted from the result."""
+    if projected is None:
+        projected = PointPixels(views, sparse.world(points))
     vertices, faces = extract_surface(points, sdf, sparse, config.min_component)
     open_views = None
-    empty = seen_through(views, world, depths, distances,
+    empty = seen_through(views, projected, depths, distances,
                          config.empty_margin_voxels * sparse.grid.voxel_size, config) \
-        if config.empty_margin_voxels > 0 else np.zeros(len(world), dtype=bool)
+        if config.empty_margin_voxels > 0 else np.zeros(len(projected), dtype=bool)
     for _ in range(config.grow_steps):
         # Growing only adds surface: a view once covered stays covered.
-        lost, open_views = uncovered_points(views, world, vertices, faces, distances, hull_sdf,
-                                            sparse.grid.voxel_size, open_views, config)
+        lost, open_views = uncovered_points(views, projected, vertices, faces, distances,
+                                            hull_sdf, sparse.grid.voxel_size, open_views, config)
         lost &= ~empty
         if not lost.any():
             break
