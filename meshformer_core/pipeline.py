@@ -140,7 +140,8 @@ def reconstruct(views, out_dir: str, options: Options, reporter) -> dict:
         vertices, faces = decimate.decimate(vertices, faces, budget)
         if len(faces) > BUDGET_SLACK * budget:
             warnings.append(f"the face budget was not reached: {len(faces)} faces for "
-                            f"{budget} asked (further collapses would fold the surface)")
+                            f"{budget} asked (further collapses would fold the surface or move "
+                            "it off its shape)")
 
     clock.start("uv")
     reporter.progress("uv", 0.0, "unwrapping")

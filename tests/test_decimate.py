@@ -4,11 +4,16 @@ and the source surface's normals that the normal map takes over."""
 import numpy as np
 import trimesh
 from scipy.spatial import Delaunay, cKDTree
+from shape_helpers import facing_views, hemisphere_shell
 
+from meshformer_core.fit import config, engine
 from meshformer_core.geometry import decimate as decimation
+from meshformer_core.geometry.cameras import rig
 from meshformer_core.geometry.decimate import SourceNormals, decimate
 from meshformer_core.geometry.mesh import Mesh, face_normals
+from meshformer_core.geometry.raster import rasterize
 from meshformer_core.metrics import sample_surface
+from meshformer_core.shared import layout
 
 
 def _distances(a_vertices, a_faces, b_vertices, b_faces, count=20_000):
@@ -155,3 +160,33 @@ def test_closest_points_on_triangles_match_a_dense_search():
     assert (bary >= -1e-12).all() and np.allclose(bary.sum(axis=1), 1.0)
     assert (d2 <= dense + 1e-12).all()
     assert (dense - d2 < 0.01 * (1 + dense)).all()  # the lattice's resolution
+
+
+def _back_facing_share(vertices, faces, cameras) -> float:
+    """Mean share over the cameras of the covered pixels whose visible face looks away from the
+    camera: on a closed surface none does, unless one sheet dips through another."""
+    normals = face_normals(vertices, faces)
+    shares = []
+    for camera in cameras:
+        face = rasterize(vertices, faces, camera).face_id
+        face = face[face >= 0]
+        towards_eye = camera.c2w[:3, 3] - vertices[faces[face]].mean(axis=1)
+        shares.append(np.mean(np.sum(normals[face] * towards_eye, axis=1) < 0))
+    return float(np.mean(shares))
+
+
+def test_a_thin_shell_decimated_25_times_does_not_show_its_inside(monkeypatch):
+    # The fit engine's slab of an open hemisphere: two rough sheets two fine voxels apart.
+    views = facing_views(Mesh(*hemisphere_shell(5)), layout.standard_cameras(), 96)
+    shell = engine.fit_geometry(views, config.FAST)
+    cameras = rig(layout.evaluation_cameras(2 * layout.DISTANCE)[::3], 160, 160,
+                  fov_x=np.radians(layout.FOV_DEG))
+    target = len(shell.faces) // 25
+    assert _back_facing_share(shell.vertices, shell.faces, cameras) < 0.005
+    vertices, faces = decimate(shell.vertices, shell.faces, target)
+    assert abs(len(faces) - target) <= 0.05 * target
+    assert _back_facing_share(vertices, faces, cameras) < 0.02
+    # Without the bound on how far a collapse moves, the outer sheet's large faces dip through.
+    monkeypatch.setattr(decimation, "MAX_DRIFT", np.inf)
+    vertices, faces = decimate(shell.vertices, shell.faces, target)
+    assert _back_facing_share(vertices, faces, cameras) > 0.05

@@ -12,8 +12,9 @@ Instead of one collapse at a time from a heap (a Python loop of ~30k steps), the
 rounds, vectorised: each round takes the cheapest edges, keeps those that are the cheapest within
 every face around their ends (so no two chosen collapses touch the same face and each can be
 checked and applied on its own), rejects those that would make the surface non-manifold (the link
-condition) or turn a face over, and applies the rest at once. The order is the greedy order up to
-that independence, and quadrics accumulate across rounds as in the original algorithm.
+condition), turn a face over or move it too far from the planes it stands for (MAX_DRIFT), and
+applies the rest at once. The order is the greedy order up to that independence, and quadrics
+accumulate across rounds as in the original algorithm.
 """
 
 import numpy as np
@@ -42,6 +43,16 @@ distances at the vertices only; this is what stops a face from cutting across a 
 vertices all stay on their planes (measured on a subdivided cube: 0.2 leaves 26 of 400 faces
 cutting corners, 0.85 none). Everywhere else it would stall the decimation of the rough surfaces
 marching cubes gives (a reconstructed torus stuck at 7k faces)."""
+
+MAX_DRIFT = 1.0
+"""a collapse is refused when its vertex would lie further than MAX_DRIFT times the input's median
+edge length from the planes it stands for (the root mean square over its quadric's weights: its
+error over the trace of its 3x3 part). The escalated rounds of a rough surface otherwise accept
+collapses ten to thirty times costlier than the greedy rounds', whose large faces dip through
+the other sheet of a thin shell (the fit's slab, two sheets two fine voxels apart): its inside
+shows through (bowl_shell at 5,000 faces: 14.6% of the pixels show a face from behind, 1.0% with
+the bound; docs/decisions.md, "Twelfth session"). Smooth surfaces barely meet it: an 82k-face
+icosphere still decimates to 500 faces (to 140 where 100 are asked)."""
 
 SLIVER = 1e-10
 """a face whose doubled area is below SLIVER times the sum of two squared edge lengths counts as
@@ -318,6 +329,9 @@ def decimate(vertices: np.ndarray, faces: np.ndarray, target_faces: int):
     vertices, faces, quadrics, features, creases, _ = _compact(vertices, faces, quadrics,
                                                                features, creases)
     cache = _EdgeCache()
+    pairs = _edges(faces, len(vertices))[0]
+    drift = MAX_DRIFT * np.median(np.linalg.norm(vertices[pairs[:, 1]] - vertices[pairs[:, 0]],
+                                                 axis=1))
     # Escalation when a round collapses nothing: 0 the cheapest edges compete, 1 every valid
     # edge, 2 every valid edge and creases bound like the rest (rough surfaces, where "creases"
     # are noise, would stall otherwise).
@@ -332,6 +346,7 @@ def decimate(vertices: np.ndarray, faces: np.ndarray, target_faces: int):
         allowed = _allowed_options(pairs, features, count)
         crease = np.zeros(count, dtype=bool)
         crease[creases.reshape(-1)] = True
+        weight = np.trace(quadrics[:, :3, :3], axis1=1, axis2=2)  # (n,) the planes' weights
         valid = np.flatnonzero(_link_ok(pairs, faces_on, faces, count) & allowed.any(axis=1))
         errors = [x[valid] for x in cache.errors(quadrics, vertices, pairs)]
         options, cost = _placement(errors, vertices, pairs[valid], allowed[valid])
@@ -363,6 +378,7 @@ def decimate(vertices: np.ndarray, faces: np.ndarray, target_faces: int):
                 bound = np.where(crease[ends].any(axis=1) & (stalled < 2), CREASE_FLIP_COS,
                                  FLIP_COS)
                 ok = _unflipped(ends, trial, vertices, faces, incidence, bound)
+                ok &= cost[slot[picked[todo]], k] <= drift ** 2 * weight[ends].sum(axis=1)
                 place[todo[ok]] = trial[ok]
             placed = ~np.isnan(place[:, 0])
             chosen.append(picked[placed])
