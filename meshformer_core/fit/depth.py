@@ -63,6 +63,13 @@ def shift_points(points_cam, offset, camera):
     return np.exp(offset) * points_cam
 
 
+def sample_pixels(mask: np.ndarray, count: int, rng: np.random.Generator) -> np.ndarray:
+    """(s, 2) int64 (row, col) of min(count, mask.sum()) pixels of mask (h, w) bool, drawn
+    without replacement."""
+    pixels = np.argwhere(mask)
+    return pixels[rng.choice(len(pixels), min(len(pixels), count), replace=False)]
+
+
 def moved_points(depth, pixels, offsets, camera):
     """World points (o, s, 3) of a depth map (h, w) at pixels (s, 2) (row, col), moved along
     their rays by each of offsets (o,) as `shift_depth` moves the map."""
@@ -272,9 +279,7 @@ def view_depths(views, vertices, faces, anchor_weights, distances, config: FitCo
     for k in range(views.n):
         camera = views.camera(k)
         anchor = rasterize(vertices, faces, camera).depth.astype(np.float64)
-        pixels = np.argwhere(views.mask[k])
-        pixels = pixels[rng.choice(len(pixels), min(len(pixels), config.scale_samples),
-                                   replace=False)]
+        pixels = sample_pixels(views.mask[k], config.scale_samples, rng)
         maps, cosines, best, chosen = [], [], np.inf, 0
         if views.has_normal[k]:
             normals_cam = views.normal[k] @ views.c2w[k][:3, :3]

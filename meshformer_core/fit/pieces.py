@@ -34,6 +34,7 @@ from meshformer_core.fit.depth import (
     depth_unit,
     integrate_pieces,
     moved_points,
+    sample_pixels,
     shift_depth,
     silhouette_misfits,
 )
@@ -97,11 +98,7 @@ def place_pieces(views, depths, vertices, faces, distances, voxel_size,
     maps = depths.copy()
     tolerance = config.agreement_voxels * voxel_size
     rng = np.random.default_rng(config.sample_seed)
-    samples = []
-    for mask in views.mask:
-        pixels = np.argwhere(mask)
-        samples.append(pixels[rng.choice(len(pixels), min(len(pixels), config.scale_samples),
-                                         replace=False)])
+    samples = [sample_pixels(mask, config.scale_samples, rng) for mask in views.mask]
     shapes, labels = {}, {}
     for k in np.flatnonzero(views.has_normal):
         camera = views.camera(k)
@@ -117,9 +114,7 @@ def place_pieces(views, depths, vertices, faces, distances, voxel_size,
             ids, sizes = np.unique(labels[k][labels[k] >= 0], return_counts=True)
             for piece in ids[sizes >= smallest]:
                 inside = labels[k] == piece
-                pixels = np.argwhere(inside)
-                pixels = pixels[rng.choice(len(pixels), min(len(pixels), config.piece_samples),
-                                           replace=False)]
+                pixels = sample_pixels(inside, config.piece_samples, rng)
                 judged = list(samples)
                 judged[k] = pixels
                 offsets = _offsets(maps[k][pixels[:, 0], pixels[:, 1]], camera, voxel_size,
