@@ -1,5 +1,6 @@
 """Pieces of the first round's depth maps moved on their own (fit/pieces.py): an open box seen
-through its missing side, a closed box on which nothing moves, and the support of a placement."""
+through its missing side, a closed box on which nothing moves, a box's faces kept apart under a
+generator's blur, and the support of a placement."""
 
 from dataclasses import replace
 
@@ -9,8 +10,9 @@ import pytest
 from shape_helpers import box, ellipsoid, facing_views
 
 from meshformer_core import metrics
+from meshformer_core.data.faults import Faults, apply_faults
 from meshformer_core.fit import config, engine
-from meshformer_core.fit.depth import shift_depth
+from meshformer_core.fit.depth import integrate_pieces, shift_depth
 from meshformer_core.fit.pieces import support
 from meshformer_core.geometry.cameras import rig
 from meshformer_core.geometry.mesh import Mesh
@@ -59,6 +61,39 @@ def test_nothing_moves_on_a_closed_box():
     plain_vertices, plain_faces = _geometry(views, NO_PIECES)
     np.testing.assert_array_equal(faces, plain_faces)
     np.testing.assert_array_equal(vertices, plain_vertices)
+
+
+def _piece_counts(views, truth: Mesh, cfg) -> list:
+    """Per view, the pieces of at least cfg.piece_min_share of the image (depth.integrate_pieces
+    anchored to the true depth)."""
+    counts = []
+    for k in range(views.n):
+        camera = views.camera(k)
+        anchor = rasterize(truth.vertices, truth.faces, camera).depth.astype(np.float64)
+        _, labels = integrate_pieces(views.normal[k] @ views.c2w[k][:3, :3], views.mask[k],
+                                     anchor, camera, cfg.anchor_first[-1], cfg)
+        _, sizes = np.unique(labels[labels >= 0], return_counts=True)
+        counts.append(int((sizes >= cfg.piece_min_share * labels.size).sum()))
+    return counts
+
+
+def test_a_generators_blur_does_not_join_a_boxs_faces():
+    # Blurred by 1.2 px (the fault model's), a 90 degree crease leaves pairs along it whose own
+    # normals differ by under the crease angle, and one such pair joins two faces into one
+    # piece; the test over a pixel beyond each end of the pair keeps them apart (shell_house
+    # under the blur alone: F 0.76 with the pair alone, 0.91 with the wider test; clean 0.96).
+    truth = Mesh(*box((0.38, 0.21, 0.24)))
+    views = render_view_set(truth, rig(layout.standard_cameras(), 96, 96, fov_x=np.radians(30)))
+    blurred, _ = apply_faults(views, Faults(normal_error_deg=0.0, colour_blur_px=0.0,
+                                            normal_blur_px=1.2, drift_px=0.0, roll_deg=0.0,
+                                            mask_px=0, gain_sigma=0.0))
+    clean = np.array(_piece_counts(views, truth, config.DEFAULT))
+    oblique = clean == 3  # the views that see three faces, each a piece
+    assert oblique.sum() >= 2
+    assert (np.array(_piece_counts(blurred, truth, config.DEFAULT))[oblique] == 3).all()
+    # The pair alone: the faces join (measured one piece where there are three).
+    pair_alone = replace(config.DEFAULT, piece_crease_reach=0)
+    assert (np.array(_piece_counts(blurred, truth, pair_alone))[oblique] < 3).all()
 
 
 def test_support_peaks_where_the_map_is_true():

@@ -162,6 +162,10 @@ class FitConfig:
     piece_crease_cos: float = 0.95
     """cosine between neighbouring pixels' normals under which the pieces' integration cuts the
     pair (about 18 degrees: creases and the rims of openings alike)."""
+    piece_crease_reach: int = 1
+    """pixels beyond each end of a neighbour pair whose normals the crease test also compares
+    (depth._crease_cosines): a generator's blur spreads a crease over a few pixels; 0 compares
+    the pair alone."""
     piece_min_share: float = 0.02
     """share of the image's pixels under which a piece stays where the chosen map puts it
     (smaller ones, a thin plate's edge seen edge-on, are too easily fooled)."""
