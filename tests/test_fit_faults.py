@@ -72,6 +72,35 @@ def test_registration_reduces_the_drift_and_leaves_clean_views_alone():
     assert np.all(clean.offset == 0) and np.all(clean.roll == 0)
 
 
+def test_matting_bias_is_read_from_the_outlines_and_undone():
+    # Each view's mask one pixel fat or thin (the fault model's matting alone): the pairwise
+    # misfits of the outlines give each view's bias up to their mean (measured within 0.35 px of
+    # the injected one less the mean, on four seeds; clean views within 0.1 px).
+    v, f = _blobs()
+    views = render_view_set(Mesh(v, f), standard_rig(96))
+    distances = np.stack([coarse.silhouette_distance(m) for m in views.mask])
+    grid = coarse.grid_for_views(views, config.DEFAULT, distances)
+    clean, residual = register.matting_bias(views, distances, grid, config.DEFAULT)
+    assert np.abs(clean).max() < 0.2 and residual < 0.3
+    only_matting = Faults(normal_error_deg=0.0, colour_blur_px=0.0, normal_blur_px=0.0,
+                          drift_px=0.0, roll_deg=0.0, gain_sigma=0.0)
+    for seed in (2, 3, 4, 5):
+        faulty, injected = apply_faults(views, replace(only_matting, seed=seed))
+        faulty_distances = np.stack([coarse.silhouette_distance(m) for m in faulty.mask])
+        bias, residual = register.matting_bias(faulty, faulty_distances, grid, config.DEFAULT)
+        truth = np.where(injected.fat, 1.0, -1.0)
+        assert np.abs(bias - (truth - truth.mean())).max() < 0.5 and residual < 0.3, (seed, bias)
+        fixed, moved = register.correct_matting(faulty, faulty_distances, bias)
+        np.testing.assert_array_equal(fixed.mask, moved < 0)
+        grown = fixed.mask & ~faulty.mask
+        assert np.all(np.linalg.norm(fixed.normal[grown], axis=-1) > 0.99)
+        if truth.mean() == 0:
+            # As many fat masks as thin (seed 2): undone, they are the true ones but for a few
+            # pixels (measured 12 of the 1093 that the matting changed).
+            assert grown.any()
+            assert (fixed.mask ^ views.mask).sum() < 0.05 * (faulty.mask ^ views.mask).sum()
+
+
 def test_gains_are_recovered_from_the_views_overlaps():
     v, f = ellipsoid(4)
     views = render_view_set(Mesh(v, f), standard_rig(128))

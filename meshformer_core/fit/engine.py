@@ -43,7 +43,7 @@ from meshformer_core.fit.depth import view_depths
 from meshformer_core.fit.fusion import PointPixels, fuse, restore_coverage
 from meshformer_core.fit.grid import SparseGrid, band_grid, deep_inside, extract_surface
 from meshformer_core.fit.pieces import place_pieces
-from meshformer_core.fit.register import register_views
+from meshformer_core.fit.register import correct_matting, matting_bias, register_views
 from meshformer_core.fit.silhouettes import fit_silhouettes
 from meshformer_core.geometry.meshops import taubin_smooth, tangential_relax, undo_folds
 
@@ -109,6 +109,12 @@ def _coarse(views, config: FitConfig):
     if config.register_sweeps:
         views, _ = register_views(views, distances, grid, config)
         grid = grid_for_views(views, config, distances)
+    if np.isfinite(config.matting_min_px):
+        bias, residual = matting_bias(views, distances, grid, config)
+        bias[np.abs(bias) < config.matting_min_px] = 0.0
+        if residual <= config.matting_max_residual and bias.any():
+            views, distances = correct_matting(views, distances, bias)
+            grid = grid_for_views(views, config, distances)
     occupancy = visual_hull(views, grid, distances)
     return views, distances, occupancy, band_grid(occupancy, grid, config.fine_factor,
                                                   config.band_voxels)

@@ -15,6 +15,16 @@ turns the offsets and rolls into camera rotations (`corrected_camera`): for a pi
 rotation about its centre (an orthographic one: a slide in its image plane) moves the image
 rigidly, so colours, masks and normals are never resampled.
 
+A view's mask may also be fat or thin (a generator's matting: a pixel or so), which no offset
+undoes. Views' masks are compared pair by pair (`matting_bias`): where the outlines of views k
+and j meet on the object (their frontier points), view k's outline rays graze j's silhouette
+cone by b_k - b_j pixels (b > 0: fat), so the pair's two largest misfits, k's rays against j's
+cone and j's against k's, give b_k - b_j with what they share (the object's and the pixels' own
+misfit) cancelled; the biases are their least-squares solution, with no bias on average (a
+uniform fat or thin is invisible from the silhouettes alone). `correct_matting` then shifts
+each view's outline by its bias (its silhouette distance moved, its mask pixels taken from the
+moved outline, a grown rim taking the nearest object pixel's colour and normal).
+
 Frames: image coordinates of geometry/cameras.py (x right, y down, pixels); an offset is where
 the view's content sits relative to where its camera puts it; a roll turns the content about the
 image centre, positive from +x towards +y.
@@ -201,3 +211,52 @@ def register_views(views, distances, grid, config):
             current.c2w[k] = corrected_camera(replace(views, c2w=original).camera(k), offset[k],
                                               roll[k])
     return current, Registration(offset, roll, misfit, before)
+
+
+def matting_bias(views, distances, grid, config):
+    """(bias (n,) float64, residual) pixels by which each view's mask is fat (+) or thin (-)
+    against the others (module docstring; mean 0), and the root mean square of the pairs'
+    differences that the biases leave unexplained, pixels (large where the outlines do not meet
+    as a smooth closed surface's do: a thin shell's rims). From the views' outlines (distances
+    (n, h, w) from coarse.silhouette_distance, grid the coarse.Grid around the object;
+    config.register_outline pixels per outline). Under three views nothing can tell: zeros, inf."""
+    n = views.n
+    if n < 3:
+        return np.zeros(n), np.inf
+    misfit = np.zeros((n, n))
+    for k in range(n):
+        outline = _outline_pixels(views.mask[k])
+        if len(outline) > config.register_outline:
+            outline = outline[np.linspace(0, len(outline) - 1,
+                                          config.register_outline).astype(np.int64)]
+        span = _depth_range(views, k, grid)
+        for j in range(n):
+            if j != k:
+                misfit[k, j] = hull_image_distance(views, k, distances, outline, span, config,
+                                                   others=[j]).max()
+    first, second = np.triu_indices(n, 1)
+    pairs = np.zeros((len(first) + 1, n))
+    rows = np.arange(len(first))
+    pairs[rows, first], pairs[rows, second], pairs[-1] = 1.0, -1.0, 1.0
+    differences = np.append((misfit[first, second] - misfit[second, first]) / 2.0, 0.0)
+    bias = np.linalg.lstsq(pairs, differences, rcond=None)[0]
+    return bias, float(np.sqrt(np.mean((pairs @ bias - differences)[:-1] ** 2)))
+
+
+def correct_matting(views, distances, bias):
+    """The views and their silhouette distances (n, h, w) with each view's outline moved in by
+    bias (n,) pixels (`matting_bias`; negative: out): distance + bias, the mask where that is
+    negative, and the pixels a mask gains taking the colour and normal of the nearest pixel it
+    had. Returns (ViewSet, distances)."""
+    moved = distances + np.asarray(bias, dtype=np.float64)[:, None, None]
+    mask = moved < 0.0
+    rgb, normal = views.rgb.copy(), views.normal.copy()
+    for k in range(views.n):
+        grown = mask[k] & ~views.mask[k]
+        if grown.any():
+            nearest = ndimage.distance_transform_edt(~views.mask[k], return_distances=False,
+                                                     return_indices=True)
+            rows, cols = nearest[0][grown], nearest[1][grown]
+            rgb[k][grown], normal[k][grown] = rgb[k][rows, cols], normal[k][rows, cols]
+        normal[k][~mask[k]] = 0.0
+    return replace(views, rgb=rgb, normal=normal, mask=mask), moved
