@@ -102,8 +102,9 @@ def fit_fields(views, coarse, sparse: SparseGrid, config: FitConfig = DEFAULT, p
 
 
 def _coarse(views, config: FitConfig):
-    """The views registered against each other (register.py), their silhouette distances
-    (n, h, w), coarse occupancy (R, R, R) bool and the sparse fine grid around its surface."""
+    """The views registered against each other and their masks' matting bias undone
+    (register.py), their silhouette distances (n, h, w), coarse occupancy (R, R, R) bool and
+    the sparse fine grid around its surface."""
     distances = np.stack([silhouette_distance(m) for m in views.mask])
     grid = grid_for_views(views, config, distances)
     if config.register_sweeps:
@@ -158,8 +159,9 @@ def enhance_passes(vertices, faces, views, lam, distances=None, config: FitConfi
 def fit_geometry(views, config: FitConfig = DEFAULT, progress=None,
                  enhance_strength: float = 0.9) -> EngineResult:
     """The `fit` engine's geometry: views (ViewSet) -> EngineResult (vertices (n, 3) float64,
-    faces (m, 3) int64, timings {stage: seconds}, views: the input registered (register.py) and
-    with its colour gains removed (appearance.py); no bakers: the pipeline bakes from them).
+    faces (m, 3) int64, timings {stage: seconds}, views: the input registered, its matting
+    undone (register.py) and its colour gains removed (appearance.py); no bakers: the pipeline
+    bakes from them).
     progress(stage, fraction, message) gets the stages "coarse", "fine", "extract", "enhance";
     enhance_strength in [0, 1] is 1 - the Nehab position weight (0 skips the enhancement: Nehab
     and the silhouette fit). Raises InputError on inconsistent input (empty hull or surface).
