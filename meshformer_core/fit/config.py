@@ -63,6 +63,10 @@ class FitConfig:
     should meet the others' hull by this much."""
     register_min_gain: float = 0.1
     """pixels of root mean squared misfit a view's correction must remove to be applied."""
+    register_pull: float = 0.05
+    """weight, per squared pixel of correction (the roll's at half the image), of the pull
+    towards the cameras as given, beside the mean squared hinge in pixels: where the others'
+    hull leaves an offset free the camera stays."""
     matting_min_px: float = 0.5
     """pixels of estimated matting bias (register.matting_bias) from which a view's outline is
     moved by its own (register.correct_matting; clean views' estimates spread about 0.3 px).
@@ -70,10 +74,6 @@ class FitConfig:
     matting_max_residual: float = 1.0
     """pixels (root mean square) of the views' pairwise outline misfits left unexplained by the
     biases above which none is trusted (a thin shell's rims meet unlike a closed surface's)."""
-    register_pull: float = 0.05
-    """weight, per squared pixel of correction (the roll's at half the image), of the pull
-    towards the cameras as given, beside the mean squared hinge in pixels: where the others'
-    hull leaves an offset free the camera stays."""
 
     # --- per-view colour gain (appearance.py) ----------------------------------------------------
     gain_min_cos: float = 0.5

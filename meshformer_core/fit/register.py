@@ -51,12 +51,16 @@ class Registration:
     misfit_as_given: np.ndarray
 
 
-def _outline_pixels(mask: np.ndarray) -> np.ndarray:
-    """(k, 2) image coordinates of the mask's inner boundary pixels' centres."""
+def _outline_pixels(mask: np.ndarray, count: int) -> np.ndarray:
+    """(k, 2) image coordinates of the mask's inner boundary pixels' centres, at most `count`
+    of them, evenly picked along the boundary."""
     inner = mask & ~ndimage.binary_erosion(mask, ndimage.generate_binary_structure(2, 1),
                                            border_value=1)
     rows, cols = np.nonzero(inner)
-    return np.column_stack([cols + 0.5, rows + 0.5])
+    outline = np.column_stack([cols + 0.5, rows + 0.5])
+    if len(outline) > count:
+        outline = outline[np.linspace(0, len(outline) - 1, count).astype(np.int64)]
+    return outline
 
 
 def hull_image_distance(views, k: int, distances, pixels_xy, depth_range, config,
@@ -114,10 +118,7 @@ def register_view(views, k: int, distances, grid, config):
     object): the grid search of the module docstring over offsets up to config.register_pixels
     (step config.register_step) and rolls up to config.register_roll_deg (step
     config.register_roll_step_deg)."""
-    outline = _outline_pixels(views.mask[k])
-    if len(outline) > config.register_outline:
-        pick = np.linspace(0, len(outline) - 1, config.register_outline).astype(np.int64)
-        outline = outline[pick]
+    outline = _outline_pixels(views.mask[k], config.register_outline)
     # The content moved by (offset, roll) from where the camera puts it: the camera's own
     # outline is the content's taken back, so the others' hull is sampled there.
     centre = np.array([views.w / 2.0, views.h / 2.0])
@@ -225,10 +226,7 @@ def matting_bias(views, distances, grid, config):
         return np.zeros(n), np.inf
     misfit = np.zeros((n, n))
     for k in range(n):
-        outline = _outline_pixels(views.mask[k])
-        if len(outline) > config.register_outline:
-            outline = outline[np.linspace(0, len(outline) - 1,
-                                          config.register_outline).astype(np.int64)]
+        outline = _outline_pixels(views.mask[k], config.register_outline)
         span = _depth_range(views, k, grid)
         for j in range(n):
             if j != k:
