@@ -31,7 +31,7 @@ from scipy.sparse.linalg import cg
 
 from meshformer_core.geometry.cameras import directions_to_camera, project
 from meshformer_core.geometry.mesh import vertex_normals
-from meshformer_core.geometry.meshops import unique_edges
+from meshformer_core.geometry.meshops import edge_lengths
 from meshformer_core.geometry.raster import rasterize
 from meshformer_core.geometry.sampling import sample_masked
 
@@ -142,8 +142,7 @@ def gather_target_normals(vertices, faces, views, tolerance=None):
     faces = np.asarray(faces, dtype=np.int64)
     normals = vertex_normals(vertices, faces)
     if tolerance is None:
-        edges = unique_edges(faces)
-        tolerance = 1.5 * np.linalg.norm(vertices[edges[:, 0]] - vertices[edges[:, 1]], axis=1).mean()
+        tolerance = 1.5 * edge_lengths(vertices, faces).mean()
     total = np.zeros_like(vertices)
     best = np.zeros(len(vertices))
     for k in np.flatnonzero(views.has_normal):

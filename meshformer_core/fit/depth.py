@@ -89,27 +89,25 @@ def _pairs(mask: np.ndarray):
     return a, b
 
 
-def _crease_cosines(normals, mask, reach):
-    """Per neighbour pair of `_pairs(mask)` (q,): the least cosine between the normals (h*w, 3)
-    of the pixels d before its first and d after its second, for d = 0 .. reach (pixels off the
-    mask skipped). A generator's blur spreads a crease over a few pixels, and aliasing leaves
-    pairs along it whose own normals differ little: one such pair joins the faces."""
+def _crease_cosines(normals, mask, a, b, reach):
+    """Per neighbour pair a (q,), b (q,) of `_pairs(mask)`: the least cosine between the normals
+    (h*w, 3) of the pixels d before a and d after b along the pair, for d = 0 .. reach (pixels
+    off the mask or the image skipped). A generator's blur spreads a crease over a few pixels,
+    and aliasing leaves pairs along it whose own normals differ little: one such pair joins the
+    faces."""
     h, w = mask.shape
-    grid = np.pad(normals.reshape(h, w, 3), ((reach, reach), (reach, reach), (0, 0)))
-    inside = np.pad(mask, reach)
-    cosines = []
-    for dr, dc, rows, cols in ((0, 1, h, w - 1), (1, 0, h - 1, w)):
-        least = np.ones((rows, cols))
-        for d in range(reach + 1):
-            first = (slice(reach - d * dr, reach - d * dr + rows),
-                     slice(reach - d * dc, reach - d * dc + cols))
-            second = (slice(reach + (1 + d) * dr, reach + (1 + d) * dr + rows),
-                      slice(reach + (1 + d) * dc, reach + (1 + d) * dc + cols))
-            cos = np.einsum("ijk,ijk->ij", grid[first], grid[second])
-            least = np.where(inside[first] & inside[second], np.minimum(least, cos), least)
-        pair = mask[:rows, :cols] & mask[dr:dr + rows, dc:dc + cols]
-        cosines.append(least[pair])
-    return np.concatenate(cosines)
+    inside = mask.reshape(-1)
+    step = b - a  # 1 (right) or w (down)
+    least = np.minimum(np.einsum("ij,ij->i", normals[a], normals[b]), 1.0)
+    for d in range(1, reach + 1):
+        before, after = a - d * step, b + d * step
+        in_image = np.where(step == 1, (a % w >= d) & (b % w < w - d),
+                            (before >= 0) & (after < h * w))
+        before, after = np.clip(before, 0, h * w - 1), np.clip(after, 0, h * w - 1)
+        use = in_image & inside[before] & inside[after]
+        cos = np.einsum("ij,ij->i", normals[before], normals[after])
+        least = np.where(use, np.minimum(least, cos), least)
+    return least
 
 
 def _pair_equations(normals, origins, rays, anchor_x, a, b, camera, config: FitConfig):
@@ -180,7 +178,8 @@ def _integrate(normals_cam, mask, anchor, camera, anchor_weight, config: FitConf
                                    np.where(mask.reshape(-1), anchor_x, np.nan), a, b, camera,
                                    config)
     if crease_cos is not None:
-        weight = np.where(_crease_cosines(normals, mask, config.piece_crease_reach) < crease_cos,
+        weight = np.where(_crease_cosines(normals, mask, a, b, config.piece_crease_reach) <
+                          crease_cos,
                           0.0, weight)
     n = len(pixels)
     diff = sp.csr_matrix((np.concatenate([-np.ones(len(a)), np.ones(len(a))]),

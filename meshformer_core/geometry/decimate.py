@@ -22,7 +22,7 @@ from scipy import sparse
 from scipy.spatial import cKDTree
 
 from meshformer_core.geometry.mesh import face_normals, vertex_normals
-from meshformer_core.geometry.meshops import faces_around, unique_edges, vertex_faces
+from meshformer_core.geometry.meshops import edge_lengths, faces_around, vertex_faces
 
 FEATURE_WEIGHT = 100.0
 """weight of a boundary or crease edge's constraint plane, per squared edge length, against the
@@ -329,9 +329,7 @@ def decimate(vertices: np.ndarray, faces: np.ndarray, target_faces: int):
     vertices, faces, quadrics, features, creases, _ = _compact(vertices, faces, quadrics,
                                                                features, creases)
     cache = _EdgeCache()
-    edges = unique_edges(faces)
-    drift = MAX_DRIFT * np.median(np.linalg.norm(vertices[edges[:, 1]] - vertices[edges[:, 0]],
-                                                 axis=1))
+    drift = MAX_DRIFT * np.median(edge_lengths(vertices, faces))
     # Escalation when a round collapses nothing: 0 the cheapest edges compete, 1 every valid
     # edge, 2 every valid edge and creases bound like the rest (rough surfaces, where "creases"
     # are noise, would stall otherwise).

@@ -52,6 +52,13 @@ def unique_edges(faces: np.ndarray) -> np.ndarray:
     return edge_index(faces)[0]
 
 
+def edge_lengths(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(e,) float64 lengths of the mesh's undirected edges (`unique_edges` order), in the
+    vertices' units."""
+    edges = unique_edges(faces)
+    return np.linalg.norm(vertices[edges[:, 0]] - vertices[edges[:, 1]], axis=1)
+
+
 def umbrella(faces: np.ndarray, n: int):
     """The mesh graph of n vertices as (adjacency (n, n) csr, 1 over each vertex's degree (n,)):
     the uniform ("umbrella") Laplacian of v is inv_degree * (adjacency @ v) - v."""
