@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from meshformer_core.geometry import cameras
-from meshformer_core.geometry.cameras import Camera
+from meshformer_core.geometry.cameras import Camera, camera_rays
 from meshformer_core.shared import layout
 
 
@@ -114,3 +114,19 @@ def test_scene_bounds_of_orthographic_cameras_is_half_the_view_width():
     center, radius = cameras.scene_bounds(cameras.rig(c2w, 64, 64, ortho_scale=1.35))
     np.testing.assert_allclose(center, [0.2, 0.0, 0.1], atol=1e-9)
     assert radius == pytest.approx(0.675)
+
+
+def test_camera_rays_are_made_once_per_lens_and_cannot_be_written():
+    c2w = np.eye(4)
+    a = camera_rays(Camera(c2w, 8, 6, fov_x=np.radians(50)))
+    moved = c2w.copy()
+    moved[:3, 3] = [1.0, 2.0, 3.0]
+    assert camera_rays(Camera(moved, 8, 6, fov_x=np.radians(50)))[1] is a[1]  # c2w plays no part
+    wider = camera_rays(Camera(c2w, 8, 6, fov_x=np.radians(70)))
+    assert np.abs(wider[1][..., :2]).max() > np.abs(a[1][..., :2]).max()
+    ortho = camera_rays(Camera(c2w, 8, 6, ortho_scale=2.0))
+    assert np.allclose(ortho[1], [0.0, 0.0, -1.0]) and np.isclose(ortho[0][0, 0, 0], -0.875)
+    for rays in (a, ortho):
+        for r in rays:
+            with pytest.raises(ValueError):
+                r[0, 0, 0] = 1.0

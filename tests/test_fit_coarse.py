@@ -5,7 +5,8 @@ from dataclasses import replace
 
 from shape_helpers import OCTAHEDRON_F, OCTAHEDRON_V
 
-from meshformer_core.fit.coarse import Grid, grid_for_views, silhouette_sdf, visual_hull
+from meshformer_core.fit.coarse import (Grid, grid_for_views, silhouette_distance,
+                                        silhouette_pixels, silhouette_sdf, visual_hull)
 from meshformer_core.fit.config import DEFAULT
 from meshformer_core.geometry.cameras import standard_rig
 from meshformer_core.geometry.meshops import subdivide_midpoint
@@ -51,3 +52,18 @@ def test_inconsistent_masks_or_missing_object_raise_input_error():
     views.mask[2] = False
     with pytest.raises(InputError, match="view_02"):
         visual_hull(views, Grid(np.full(3, -0.5), 1 / 16, 16))
+
+
+def test_silhouette_pixels_beyond_the_image_add_the_distance_from_its_border():
+    views = sphere_views(size=40)
+    camera = views.camera(0)
+    distance = silhouette_distance(views.mask[0])
+    # Camera-space points at depth 2 projecting to pixel centres, then beyond the right border.
+    f = 40 / (2 * np.tan(camera.fov_x / 2))
+    xs = np.array([20.5, 39.5, 42.5, 49.5])
+    cam = np.stack([(xs - 20) * 2 / f, np.full(4, (20 - 10.5) * 2 / f), np.full(4, -2.0)], 1)
+    world = cam @ camera.c2w[:3, :3].T + camera.c2w[:3, 3]
+    pixels, depth = silhouette_pixels(distance, camera, world)
+    assert np.allclose(depth, 2.0)
+    assert np.allclose(pixels[:2], [distance[10, 20], distance[10, 39]])
+    assert np.allclose(pixels[2:], distance[10, 39] + np.array([3.0, 10.0]))

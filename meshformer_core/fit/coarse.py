@@ -12,8 +12,9 @@ import numpy as np
 from scipy import ndimage
 
 from meshformer_core.fit.config import DEFAULT, FitConfig
-from meshformer_core.geometry.cameras import pixels_to_metres, project, scene_bounds
-from meshformer_core.geometry.sampling import sample_bilinear
+from meshformer_core.geometry.cameras import (camera_to_screen, pixels_to_metres,
+                                              scene_bounds, world_to_camera)
+from meshformer_core.geometry.sampling import sample_bilinear_xy
 from meshformer_core.shared.errors import InputError
 
 
@@ -53,16 +54,29 @@ def silhouette_distance(mask: np.ndarray) -> np.ndarray:
     return np.where(mask, -inside, outside)
 
 
+def silhouette_pixels(distance: np.ndarray, camera, points: np.ndarray):
+    """Signed pixel distance (n,) of world points' (n, 3) projections into `camera` to a mask's
+    outline, distance (h, w) from silhouette_distance (bilinear; a projection outside the image
+    is as far outside as it is from the border pixels' centres), and the points' depth (n,)
+    (-Z camera; <= 0 behind it, where the distance means nothing)."""
+    x, y, depth = camera_to_screen(world_to_camera(points, camera.c2w), camera)
+    cx = np.minimum(np.maximum(x, 0.5), camera.w - 0.5)
+    cy = np.minimum(np.maximum(y, 0.5), camera.h - 0.5)
+    pixels = sample_bilinear_xy(distance, cx, cy)
+    # Most points project inside the image: the distance beyond its border is theirs alone.
+    off = np.flatnonzero((cx != x) | (cy != y))
+    pixels[off] += np.sqrt((x[off] - cx[off]) ** 2 + (y[off] - cy[off]) ** 2)
+    return pixels, depth
+
+
 def silhouette_sdf(views, points: np.ndarray, distances=None) -> np.ndarray:
     """Approximate SDF (n,) in metres of the visual hull at world points (n, 3), negative inside.
 
     Each view bounds the hull by its silhouette cone: the signed pixel distance of the point's
-    projection to the mask outline in metres at this depth (cameras.pixels_to_metres: times
-    depth / focal length, or the orthographic pixel size, whose cone is a cylinder), is that
-    cone's distance at this depth. The hull is the intersection of the cones,
-    so its SDF is the largest of them. A point that projects outside an image is as far outside
-    as it is from the image border (the object lies inside every image); points behind every
-    camera get +inf.
+    projection to the mask outline (`silhouette_pixels`) in metres at this depth
+    (cameras.pixels_to_metres: times depth / focal length, or the orthographic pixel size, whose
+    cone is a cylinder), is that cone's distance at this depth. The hull is the intersection of
+    the cones, so its SDF is the largest of them. Points behind every camera get +inf.
     `distances` (n_views, h, w) caches `silhouette_distance` of each mask.
     """
     if distances is None:
@@ -70,10 +84,7 @@ def silhouette_sdf(views, points: np.ndarray, distances=None) -> np.ndarray:
     sdf = np.full(len(points), -np.inf)
     for k in range(views.n):
         camera = views.camera(k)
-        xy, depth = project(points, camera)
-        clipped = np.clip(xy, 0.5, [views.w - 0.5, views.h - 0.5])
-        beyond = np.linalg.norm(xy - clipped, axis=1)
-        pixels = sample_bilinear(distances[k], clipped) + beyond
+        pixels, depth = silhouette_pixels(distances[k], camera, points)
         cone = np.where(depth > 0, pixels_to_metres(pixels, np.maximum(depth, 1e-9), camera),
                         np.inf)
         sdf = np.maximum(sdf, cone)

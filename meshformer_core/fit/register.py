@@ -35,7 +35,8 @@ from dataclasses import dataclass, replace
 import numpy as np
 from scipy import ndimage
 
-from meshformer_core.geometry.cameras import focal_length, pixel_rays, project
+from meshformer_core.fit.coarse import silhouette_pixels
+from meshformer_core.geometry.cameras import focal_length, pixel_rays
 from meshformer_core.geometry.sampling import sample_bilinear
 
 
@@ -84,9 +85,7 @@ def hull_image_distance(views, k: int, distances, pixels_xy, depth_range, config
         flat = points.reshape(-1, 3)
         worst = np.full(len(flat), -np.inf)
         for j in others:
-            xy, depth = project(flat, views.camera(j))
-            clipped = np.clip(xy, 0.5, [views.w - 0.5, views.h - 0.5])
-            pixels = sample_bilinear(distances[j], clipped) + np.linalg.norm(xy - clipped, axis=1)
+            pixels, depth = silhouette_pixels(distances[j], views.camera(j), flat)
             worst = np.maximum(worst, np.where(depth > 0, pixels, np.inf))
         return worst.reshape(t.shape)
 

@@ -12,6 +12,7 @@ pixels of s = ortho_scale / w world units and maps it to x = w/2 + X / s, y = h/
 rays are parallel, leaving the image plane (Z = 0 of the camera) along -Z.
 """
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -138,15 +139,24 @@ def camera_rays(camera: Camera):
     """Rays through the pixel centres in camera space: origins (h, w, 3) and dirs (h, w, 3)
     float64 with dirs_z = -1, so that the camera-space point at depth d is origins + d * dirs.
     PERSPECTIVE: origins 0, dirs (x / f, y / f, -1); ORTHOGRAPHIC: origins on the image plane
-    (x s, y s, 0), dirs (0, 0, -1)."""
-    w, h = camera.w, camera.h
+    (x s, y s, 0), dirs (0, 0, -1). They depend on the image and the lens alone, so they are
+    made once per lens and shared: read-only arrays."""
+    return _lens_rays(camera.w, camera.h, camera.fov_x, camera.ortho_scale)
+
+
+@functools.lru_cache(maxsize=8)
+def _lens_rays(w: int, h: int, fov_x, ortho_scale):
     x = np.arange(w) + 0.5 - w / 2.0
     y = h / 2.0 - (np.arange(h) + 0.5)
     plane = np.stack(np.broadcast_arrays(x[None, :], y[:, None], np.zeros((h, w))), axis=-1)
     back = np.broadcast_to(np.array([0.0, 0.0, -1.0]), (h, w, 3))
-    if camera.orthographic:
-        return plane * (camera.ortho_scale / w), back.copy()
-    return np.zeros((h, w, 3)), plane / focal_length(camera.fov_x, w) + back
+    if ortho_scale is not None:
+        rays = plane * (ortho_scale / w), back.copy()
+    else:
+        rays = np.zeros((h, w, 3)), plane / focal_length(fov_x, w) + back
+    for r in rays:
+        r.flags.writeable = False
+    return rays
 
 
 def pixel_rays(camera: Camera):

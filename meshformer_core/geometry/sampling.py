@@ -26,8 +26,14 @@ def unit(v: np.ndarray) -> np.ndarray:
 def sample_bilinear(image: np.ndarray, xy: np.ndarray) -> np.ndarray:
     """Bilinear sampling of image (h, w) or (h, w, c) at image coordinates xy (n, 2), clamped to
     the border pixels -> (n,) or (n, c) float64 (scipy's map_coordinates, in C)."""
+    return sample_bilinear_xy(image, xy[:, 0], xy[:, 1])
+
+
+def sample_bilinear_xy(image: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """`sample_bilinear` at image coordinates given apart, x (n,) and y (n,): no (n, 2) array
+    to build where the caller has them apart."""
     image = np.asarray(image, dtype=np.float64)
-    coords = np.stack([xy[:, 1] - 0.5, xy[:, 0] - 0.5])
+    coords = np.stack([y - 0.5, x - 0.5])
     if image.ndim == 2:
         return ndimage.map_coordinates(image, coords, order=1, mode="nearest")
     return np.stack([ndimage.map_coordinates(image[..., c], coords, order=1, mode="nearest")
