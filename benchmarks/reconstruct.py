@@ -14,14 +14,17 @@ ORTHO cameras, ortho_scale 1.35, elevation 0, azimuths 0, 45, 90, 180, 270, 315,
 normals (blender_views.py --orthographic); results go to benchmarks/results/orthographic/.
 
 Prints a markdown table (also written to benchmarks/results/table.md). Views are cached in
-benchmarks/results/NAME/views and NAME/views_faults (delete the folder to re-render). The last
+benchmarks/results/NAME/views and NAME/views_faults (delete the folder to re-render; the
+faulty copy is made anew when --fault-seed or the fault model changes). The last
 two columns are the shading normal PSNR (metrics.shading_normal_scores: the mesh's own normals /
 with its normal map, on the mask union) and the face count.
 """
 
 import argparse
+import dataclasses
 import json
 import os
+import shutil
 import statistics
 import subprocess
 import sys
@@ -127,9 +130,19 @@ def row(name, method, scores, seconds=None, memory=None) -> str:
 
 
 def faulty_views(views_dir: str, out_dir: str, model) -> None:
-    """The generator-fault copy of a view set, made once (cached like the clean views)."""
-    if not os.path.isfile(os.path.join(out_dir, "transforms.json")):
-        faults.fault_view_set(views_dir, out_dir, model)
+    """The generator-fault copy of a view set, cached like the clean views but per fault model:
+    out_dir/faults.json holds the parameters (the seed among them) it was made with, and a copy
+    made with others (or none recorded) is made anew."""
+    stamp = os.path.join(out_dir, "faults.json")
+    wanted = dataclasses.asdict(model)
+    if os.path.isfile(stamp):
+        with open(stamp) as stream:
+            if json.load(stream) == wanted:
+                return
+    shutil.rmtree(out_dir, ignore_errors=True)
+    faults.fault_view_set(views_dir, out_dir, model)
+    with open(stamp, "w") as stream:
+        json.dump(wanted, stream, indent=1)
 
 
 MEAN_KEYS = ("fscore", "chamfer", "normal_acc_5", "normal_acc_10", "normal_acc_15", "psnr",

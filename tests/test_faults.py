@@ -63,3 +63,21 @@ def test_an_exact_first_view_keeps_its_place_and_gain():
     # Its blur and normal error stay: a generator's views are all generated.
     assert not np.array_equal(faulty.normal[0], views.normal[0])
     assert np.all(drawn.gain[1:] != 1.0) and np.all(np.hypot(*drawn.shift[1:].T) > 1.4)
+
+
+def test_the_benchmarks_faulty_copy_is_made_anew_for_another_seed(tmp_path):
+    import reconstruct as bench  # benchmarks/reconstruct.py: its cache of faulty view sets
+
+    src, out = tmp_path / "views", tmp_path / "views_faults"
+    views_io.write_view_set(_views(64), str(src))
+    bench.faulty_views(str(src), str(out), Faults(seed=0))
+    first = views_io.load_view_set(str(out))
+    (out / "marker").write_text("made before")
+    bench.faulty_views(str(src), str(out), Faults(seed=0))  # the same model: kept as it is
+    assert (out / "marker").exists()
+    bench.faulty_views(str(src), str(out), Faults(seed=1))
+    assert not (out / "marker").exists()
+    second = views_io.load_view_set(str(out))
+    expected, _ = apply_faults(views_io.load_view_set(str(src)), Faults(seed=1))
+    np.testing.assert_array_equal(second.mask, expected.mask)
+    assert not np.array_equal(first.mask, second.mask)
