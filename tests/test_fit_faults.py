@@ -110,12 +110,36 @@ def test_gains_are_recovered_from_the_views_overlaps():
     assert np.abs(found / truth - 1).max() < 0.005 < np.abs(truth - 1).max()
     # The default floor shrinks every gain towards 1 by its width, and leaves clean views alone.
     shrunk = appearance.estimate_gains(v, f, faulty, config.DEFAULT)
-    assert np.all(np.abs(np.log(shrunk)) <= np.maximum(np.abs(np.log(found)) - 0.035, 0) + 1e-9)
+    floor = config.DEFAULT.gain_floor
+    assert np.all(np.abs(np.log(shrunk)) <= np.maximum(np.abs(np.log(found)) - floor, 0) + 1e-9)
     assert np.all(appearance.estimate_gains(v, f, views, config.DEFAULT) == 1.0)
     corrected = appearance.remove_gains(faulty, found)
     spread = [np.ptp([np.median(r[m], axis=0)[c] for r, m in zip(vs.rgb, vs.mask)])
               for vs in (faulty, corrected) for c in range(3)]
     assert max(spread[3:]) < 0.25 * max(spread[:3])
+
+
+
+def test_a_pair_that_compares_different_points_does_not_pull_the_gains():
+    # Four views; view k uses surface points 400 k to 400 k + 999, so neighbours share 600,
+    # whose colours agree up to the views' gains (and 1% noise). Views 0 and 2 also compare
+    # 1,500 points that are not the same surface point in both (a surface a pixel off on a
+    # colour gradient): their log ratios spread by 0.2 about 0.1. Weighted by its count alone,
+    # that pair pulls a gain by 0.036 (measured; weighted by its standard error, 0.0015).
+    rng = np.random.default_rng(0)
+    truth = np.log([1.05, 0.97, 1.02, 0.96])
+    truth -= truth.mean()
+    albedo = np.log(rng.uniform(0.2, 0.8, 3700))
+    logs = np.full((4, 3700, 3), np.nan)
+    for k in range(4):
+        share = slice(400 * k, 400 * k + 1000)
+        logs[k, share] = (albedo[share] + truth[k])[:, None] + rng.normal(0, 0.01, (1000, 3))
+    wrong = slice(2200, 3700)
+    logs[2, wrong] = (albedo[wrong] + truth[2])[:, None]
+    logs[0, wrong] = logs[2, wrong] + truth[0] - truth[2] + rng.normal(0.1, 0.2, (1500, 3))
+    found = np.log(appearance.solve_gains(logs, replace(config.DEFAULT, gain_floor=0.0)))
+    assert np.abs(found - truth[:, None]).max() < 0.005
+    assert np.all(appearance.solve_gains(np.full((3, 10, 3), np.nan), config.DEFAULT) == 1.0)
 
 
 def _map_error(mesh, normal_map, truth_fn):

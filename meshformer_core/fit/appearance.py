@@ -6,8 +6,11 @@ squarely (away from the mask outlines, where colour mixes with the background, a
 colour is flat, so that a pixel of misfit between surface and view changes nothing) in two or more
 views give log-colour samples log c_k(x) = log g_k + log a(x) per channel; each pair of views
 that shares enough points gives the median of their log ratios, log g_i - log g_j, and least
-squares over the pairs (weighted by the root of the points shared) gives the gains, normalised to
-a geometric mean of 1 over the views, so the object's overall colour is the views' consensus. `remove_gains` divides them out before baking.
+squares over the pairs gives the gains, normalised to a geometric mean of 1 over the views, so
+the object's overall colour is the views' consensus. Each pair is weighted by the inverse
+standard error of its median: a pair whose ratios spread widely compares different surface
+points (the surface a pixel off on a colour gradient, a thin shell's two sides), and weighted by
+its count alone one such pair would pull a view's gain by 10% on clean views. `remove_gains` divides them out before baking.
 """
 
 from dataclasses import replace
@@ -45,34 +48,56 @@ def _samples(vertices, faces, views, config):
     return colours
 
 
+def _pair_log_ratio(logs_i, logs_j, config):
+    """The log gain ratio of two views from their log colours (v,) of one channel at the
+    vertices (nan where not usable): the median over the vertices both use, and its weight, the
+    inverse of the median's standard error (1.2533 sigma / sqrt(count), sigma the ratios'
+    robust spread 1.4826 MAD, at least config.gain_min_spread). None under
+    config.gain_min_shared vertices."""
+    both = np.isfinite(logs_i) & np.isfinite(logs_j)
+    count = int(both.sum())
+    if count < config.gain_min_shared:
+        return None
+    ratios = logs_i[both] - logs_j[both]
+    median = float(np.median(ratios))
+    spread = max(1.4826 * float(np.median(np.abs(ratios - median))), config.gain_min_spread)
+    return median, np.sqrt(count) / (1.2533 * spread)
+
+
 def estimate_gains(vertices, faces, views, config) -> np.ndarray:
     """(n_views, 3) colour gain of each view (see the module docstring); vertices (n, 3) and
     faces (m, 3) a surface close to the object's, in the views' (registered) frame; config a
     FitConfig (its gain_* fields). Views that share too few points with the others keep gain 1."""
-    logs = np.log(_samples(np.asarray(vertices, np.float64), np.asarray(faces), views, config))
+    colours = _samples(np.asarray(vertices, np.float64), np.asarray(faces), views, config)
+    return solve_gains(np.log(colours), config)
+
+
+def solve_gains(logs, config) -> np.ndarray:
+    """(n_views, 3) gains from log colours logs (n_views, n_points, 3) of the same surface
+    points in each view (nan where a view does not use a point): the pairs' log ratios
+    (`_pair_log_ratio`) by weighted least squares, shrunk by config.gain_floor."""
+    count = logs.shape[0]
     rows, rhs, weights = [], [], []
-    for i in range(views.n):
-        for j in range(i + 1, views.n):
+    for i in range(count):
+        for j in range(i + 1, count):
             for c in range(3):
-                both = np.isfinite(logs[i, :, c]) & np.isfinite(logs[j, :, c])
-                if both.sum() < config.gain_min_shared:
+                pair = _pair_log_ratio(logs[i, :, c], logs[j, :, c], config)
+                if pair is None:
                     continue
-                row = np.zeros(3 * views.n)
+                row = np.zeros(3 * count)
                 row[3 * i + c], row[3 * j + c] = 1.0, -1.0
                 rows.append(row)
-                rhs.append(np.median(logs[i, both, c] - logs[j, both, c]))
-                weights.append(np.sqrt(both.sum()))
-    # The gauge: the log gains of each channel sum to 0 (firmly, beside the pairs).
-    for c in range(3):
-        row = np.zeros(3 * views.n)
-        row[c::3] = 1.0
-        rows.append(row)
-        rhs.append(0.0)
-        weights.append(np.sqrt(len(vertices)))
+                rhs.append(pair[0])
+                weights.append(pair[1])
+    if not rows:
+        return np.ones((count, 3))
+    # The pairs fix the gains up to one factor per channel and set of views that share points:
+    # the minimum-norm solution gives each such set a geometric mean of 1 (a view that shares
+    # nothing keeps 1).
     w = np.asarray(weights)
     solution = np.linalg.lstsq(np.asarray(rows) * w[:, None], np.asarray(rhs) * w, rcond=None)[0]
     # Below config.gain_floor the estimate cannot tell a gain from its own bias: shrink by it.
-    log_gain = solution.reshape(views.n, 3)
+    log_gain = solution.reshape(count, 3)
     return np.exp(np.sign(log_gain) * np.maximum(np.abs(log_gain) - config.gain_floor, 0.0))
 
 

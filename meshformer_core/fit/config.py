@@ -90,12 +90,16 @@ class FitConfig:
     gain_depth_tolerance: float = 0.01
     """share of the view's depth by which a vertex may lie behind the z-buffer and still be
     seen."""
-    gain_floor: float = 0.035
+    gain_floor: float = 0.015
     """log gain by which every estimate is shrunk towards 1 (soft threshold): on clean renders
-    the estimates scatter up to this far (surface and views a pixel apart on textured
-    objects), so smaller gains are not removed."""
+    the estimates scatter up to this far (the fitted surface and the views a pixel apart on
+    colour gradients; measured at most 0.015 on the dev meshes but shell_house, 0.046), so
+    smaller gains are not removed."""
     gain_min_shared: int = 20
     """vertices two views must both see to compare their colours."""
+    gain_min_spread: float = 0.005
+    """least robust spread (1.4826 MAD) of a pair's log colour ratios taken in its weight
+    (appearance._pair_log_ratio): flat colours would otherwise make a pair count as exact."""
 
     # --- fitting rounds (engine.py) --------------------------------------------------------------
     rounds: int = 3
