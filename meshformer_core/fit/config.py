@@ -90,11 +90,11 @@ class FitConfig:
     gain_depth_tolerance: float = 0.01
     """share of the view's depth by which a vertex may lie behind the z-buffer and still be
     seen."""
-    gain_floor: float = 0.015
+    gain_floor: float = 0.035
     """log gain by which every estimate is shrunk towards 1 (soft threshold): on clean renders
     the estimates scatter up to this far (the fitted surface and the views a pixel apart on
-    colour gradients; measured at most 0.015 on the dev meshes but shell_house, 0.046), so
-    smaller gains are not removed."""
+    colour gradients; measured at most 0.015 on the dev meshes but shell_house, 0.046; 0.015
+    cost shell_house with faults 0.16 dB), so smaller gains are not removed."""
     gain_min_shared: int = 20
     """vertices two views must both see to compare their colours."""
     gain_min_spread: float = 0.005
