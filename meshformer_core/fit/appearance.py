@@ -10,7 +10,8 @@ squares over the pairs gives the gains, normalised to a geometric mean of 1 over
 the object's overall colour is the views' consensus. Each pair is weighted by the inverse
 standard error of its median: a pair whose ratios spread widely compares different surface
 points (the surface a pixel off on a colour gradient, a thin shell's two sides), and weighted by
-its count alone one such pair would pull a view's gain by 10% on clean views. `remove_gains` divides them out before baking.
+its count alone one such pair pulled a clean view's gain by 10% (shell_house). `remove_gains`
+divides the gains out before baking.
 """
 
 from dataclasses import replace
