@@ -149,16 +149,20 @@ def reconstruct(views, out_dir: str, options: Options, reporter) -> dict:
     mesh = Mesh(vertices, faces, uv=uvs)
 
     clock.start("bake")
-    reporter.progress("bake", 0.0, "colour map")
+    reporter.progress("bake", 0.0, "where the views see the texels")
+    # Both maps are baked from the same texels and the same per-view visibility.
+    viewed = None if geometry.bake_albedo and geometry.bake_normal_map else \
+        bake.view_texels(mesh, views, options.texture_size)
+    reporter.progress("bake", 0.25, "colour map")
     mesh.albedo = geometry.bake_albedo(mesh) if geometry.bake_albedo else \
-        bake.bake_albedo(mesh, views, size=options.texture_size)
+        bake.bake_albedo(mesh, views, size=options.texture_size, viewed=viewed)
     reporter.progress("bake", 0.5, "normal map")
     if geometry.bake_normal_map:
         mesh.normal_map = geometry.bake_normal_map(mesh)
     else:
         # A decimated mesh's texels no view sees take the full surface's normals, not its own.
         mesh.normal_map = bake.bake_normal_map(mesh, views=views, size=options.texture_size,
-                                               normal_fn=source_normals)
+                                               normal_fn=source_normals, viewed=viewed)
 
     clock.start("export")
     reporter.progress("export", 0.0, "writing files")

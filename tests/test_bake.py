@@ -114,6 +114,24 @@ def test_albedo_has_no_holes_where_no_view_looks():
                                np.tile([0.8, 0.3, 0.1], (128 * 128, 1)), atol=2 / 255)
 
 
+def test_both_maps_from_one_view_texels_are_the_maps_baked_alone():
+    """The pipeline makes the texels and the views' visibility once for both maps; a stale or
+    mismatched share would show here as a different map."""
+    directions, faces, bumpy, bumpy_normals = _bumpy_sphere()
+    colours = _colour_field(bumpy).astype(np.float32)
+    views = render.render_view_set(Mesh(bumpy, faces, vertex_colors=colours,
+                                        vertex_normals=bumpy_normals),
+                                   rig(CAMERAS, 96, 96, fov_x=FOV))
+    vertices, new_faces, uv, _ = unwrap(0.4 * directions, faces)
+    smooth = Mesh(vertices, new_faces, uv=uv)
+    viewed = bake.view_texels(smooth, views, 128)
+    assert all(len(seen.index) > 0 for seen in viewed.sightings)
+    np.testing.assert_array_equal(bake.bake_albedo(smooth, views, size=128, viewed=viewed),
+                                  bake.bake_albedo(smooth, views, size=128))
+    np.testing.assert_array_equal(bake.bake_normal_map(smooth, views, size=128, viewed=viewed),
+                                  bake.bake_normal_map(smooth, views, size=128))
+
+
 def test_normal_map_from_views_carries_the_bumps_onto_the_smooth_sphere():
     directions, faces, bumpy, bumpy_normals = _bumpy_sphere()
     views = render.render_view_set(Mesh(bumpy, faces, vertex_normals=bumpy_normals),

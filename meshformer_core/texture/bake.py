@@ -158,6 +158,16 @@ class _View:
     edge_distance: np.ndarray
 
 
+@dataclass
+class _Seen:
+    """Where one view sees a set of points: index (s,) int64 of the points it sees, their
+    weight (s,) > 0 and image coordinates xy (s, 2)."""
+
+    index: np.ndarray
+    weight: np.ndarray
+    xy: np.ndarray
+
+
 def _prepare_views(mesh, views):
     """One _View per frame of the ViewSet `views` (rasterises the mesh once per view)."""
     return [_View(rasterize(mesh.vertices, mesh.faces, views.camera(i)).depth,
@@ -165,9 +175,8 @@ def _prepare_views(mesh, views):
             for i in range(views.n)]
 
 
-def _view_weight(points, normals, views, i, cache: _View):
-    """Weight (k,) of view i for points (k, 3) with unit normals (k, 3) (0 = not seen) and their
-    image coordinates xy (k, 2)."""
+def _view_weight(points, normals, views, i, cache: _View) -> _Seen:
+    """Where view i sees points (k, 3) with unit normals (k, 3), and with what weight."""
     camera = views.camera(i)
     xy, depth = project(points, camera)
     col, row = np.floor(xy[:, 0]).astype(np.int64), np.floor(xy[:, 1]).astype(np.int64)
@@ -180,38 +189,78 @@ def _view_weight(points, normals, views, i, cache: _View):
     footprint = pixels_to_metres(1.0, depth, camera)
     slope = np.sqrt(np.maximum(1.0 - cos ** 2, 0.0)) / np.maximum(cos, MIN_COS)
     tolerance = footprint * (1.0 + 2.0 * slope)
-    seen = inside & views.mask[i][row, col] & (cos > MIN_COS) & \
-        (depth <= cache.depth[row, col] + tolerance)
+    seen = np.flatnonzero(inside & views.mask[i][row, col] & (cos > MIN_COS) &
+                          (depth <= cache.depth[row, col] + tolerance))
     # EDGE_PIXELS are pixels of a RESOLUTION-pixel view: the ramp scales with the view size.
-    ramp = np.clip((cache.edge_distance[row, col] - 0.5) / (EDGE_PIXELS * views.h / RESOLUTION),
-                   0, 1)
+    ramp = np.clip((cache.edge_distance[row[seen], col[seen]] - 0.5) /
+                   (EDGE_PIXELS * views.h / RESOLUTION), 0, 1)
     ramp = ramp * ramp * (3.0 - 2.0 * ramp)  # smoothstep
-    weight = np.maximum(cos, 0.0) ** COS_POWER * (EDGE_FLOOR + (1.0 - EDGE_FLOOR) * ramp)
-    return np.where(seen, weight, 0.0), xy
+    weight = cos[seen] ** COS_POWER * (EDGE_FLOOR + (1.0 - EDGE_FLOOR) * ramp)
+    return _Seen(seen, weight, xy[seen])
 
 
-def gather(points, normals, views, caches, image_of):
-    """Weighted sum over views of per-view images at points (k, 3) with normals (k, 3).
+def _sightings(points, normals, views, caches) -> list:
+    """One _Seen per view of points (k, 3) with unit normals (k, 3); caches from
+    _prepare_views."""
+    return [_view_weight(points, normals, views, i, cache) for i, cache in enumerate(caches)]
+
+
+def gather(sightings, views, count: int, image_of):
+    """Weighted sum over views of per-view images at `count` points, seen as `sightings` says
+    (one _Seen per view).
 
     image_of(i) -> (h, w, c) image of view i, or None to skip that view. Samples are bilinear
     over mask pixels only (background never bleeds into the object's edge). Returns total
-    (k, c) (sum of weight * sample; None when every view was skipped) and weight (k,) (sum of
-    weights; 0 = seen by no view).
+    (count, c) (sum of weight * sample; None when every view was skipped) and weight (count,)
+    (sum of weights; 0 = seen by no view).
     """
-    total, weight = None, np.zeros(len(points))
-    for i, cache in enumerate(caches):
+    total, weight = None, np.zeros(count)
+    for i, seen in enumerate(sightings):
         image = image_of(i)
         if image is None:
             continue
-        w, xy = _view_weight(points, normals, views, i, cache)
-        seen = w > 0
         mask = views.mask[i].astype(np.float64)[..., None]
-        sample = sample_bilinear(np.concatenate([image * mask, mask], axis=2), xy[seen])
+        sample = sample_bilinear(np.concatenate([image * mask, mask], axis=2), seen.xy)
         if total is None:
-            total = np.zeros((len(points), image.shape[2]))
-        total[seen] += w[seen, None] * sample[:, :-1] / np.maximum(sample[:, -1:], 1e-6)
-        weight += w
+            total = np.zeros((count, image.shape[2]))
+        total[seen.index] += seen.weight[:, None] * sample[:, :-1] / \
+            np.maximum(sample[:, -1:], 1e-6)
+        weight[seen.index] += seen.weight
     return total, weight
+
+
+@dataclass
+class ViewedTexels:
+    """The covered texels of a mesh's size x size maps and where each view of a ViewSet sees
+    them: what its colour map and normal map are both baked from (`view_texels`, once).
+
+    normals (n, 3): the mesh's shading normals; surface: the Texels; caches: one _View per
+    frame; sightings: one _Seen per frame, of the texels."""
+
+    size: int
+    normals: np.ndarray
+    surface: Texels
+    caches: list
+    sightings: list
+
+
+def view_texels(mesh, views, size: int) -> ViewedTexels:
+    """The ViewedTexels of `mesh` (with UVs) at size x size, seen by the ViewSet `views`."""
+    _require_uv(mesh, "baking")
+    normals = shading_normals(mesh)
+    caches = _prepare_views(mesh, views)
+    surface = texels(mesh, size, normals)
+    return ViewedTexels(size, normals, surface, caches,
+                        _sightings(surface.points, surface.normals, views, caches))
+
+
+def _viewed(viewed, mesh, views, size: int) -> ViewedTexels:
+    """`viewed` where given (it must be of `size`), else view_texels(mesh, views, size)."""
+    if viewed is None:
+        return view_texels(mesh, views, size)
+    if viewed.size != size:
+        raise ValueError(f"texels viewed at {viewed.size} px baked at {size} px")
+    return viewed
 
 
 def _diffuse(vertices, faces, values, known) -> np.ndarray:
@@ -241,7 +290,8 @@ def _diffuse(vertices, faces, values, known) -> np.ndarray:
 
 def _vertex_colours(mesh, views, caches, normals) -> np.ndarray:
     """(n, 3) sRGB colour per vertex from the views, diffused over the mesh where unseen."""
-    total, weight = gather(mesh.vertices, normals, views, caches, lambda i: views.rgb[i])
+    total, weight = gather(_sightings(mesh.vertices, normals, views, caches), views,
+                           len(mesh.vertices), lambda i: views.rgb[i])
     # Only vertices seen squarely enough seed the diffusion; the barely seen ones inherit.
     seen = weight > PRIOR_WEIGHT
     if not seen.any():
@@ -256,20 +306,20 @@ def _require_uv(mesh, what: str):
         raise ValueError(f"{what} needs a mesh with UVs (uv.unwrap)")
 
 
-def bake_albedo(mesh, views, size: int = 1024) -> np.ndarray:
-    """Colour map (size, size, 3) uint8 sRGB of `mesh` (with UVs) from the ViewSet `views`.
-    Blending happens on the sRGB values as stored: the views agree closely where they overlap,
-    so the encoding barely matters and the texture reproduces the views' pixels."""
+def bake_albedo(mesh, views, size: int = 1024, viewed: ViewedTexels = None) -> np.ndarray:
+    """Colour map (size, size, 3) uint8 sRGB of `mesh` (with UVs) from the ViewSet `views`;
+    viewed: their `view_texels(mesh, views, size)` where already made (the normal map shares
+    it). Blending happens on the sRGB values as stored: the views agree closely where they
+    overlap, so the encoding barely matters and the texture reproduces the views' pixels."""
     _require_uv(mesh, "bake_albedo")
-    normals = shading_normals(mesh)
-    caches = _prepare_views(mesh, views)
-    surface = texels(mesh, size, normals)
-    total, weight = gather(surface.points, surface.normals, views, caches,
-                           lambda i: views.rgb[i])
-    prior = surface.interpolate(mesh.faces, _vertex_colours(mesh, views, caches, normals))
+    viewed = _viewed(viewed, mesh, views, size)
+    surface = viewed.surface
+    total, weight = gather(viewed.sightings, views, len(surface.points), lambda i: views.rgb[i])
+    prior = surface.interpolate(mesh.faces,
+                                _vertex_colours(mesh, views, viewed.caches, viewed.normals))
     colour = (total + PRIOR_WEIGHT * prior) / (weight + PRIOR_WEIGHT)[:, None]
     encoded = np.round(np.clip(colour, 0.0, 1.0) * 255.0).astype(np.uint8)
-    return fill_outside(encoded, surface.rows, surface.cols, size)
+    return fill_outside(encoded, surface.rows, surface.cols, viewed.size)
 
 
 def _texel_frames(mesh, surface: Texels, normals):
@@ -292,7 +342,7 @@ def _smoothed_normals(views, i: int) -> np.ndarray:
     return blurred / np.maximum(ndimage.gaussian_filter(mask, sigma), 1e-6)[..., None]
 
 
-def _only_adding(surface: Texels, views, caches, geometry: np.ndarray) -> np.ndarray:
+def _only_adding(viewed: ViewedTexels, views, geometry: np.ndarray) -> np.ndarray:
     """(k, 3) unit target normals at the texels that only add to the geometry's own normals
     geometry (k, 3) unit (the mesh's interpolated normal, or the full surface's when the mesh
     was decimated).
@@ -306,27 +356,28 @@ def _only_adding(surface: Texels, views, caches, geometry: np.ndarray) -> np.nda
     views the target is the views' normal; where a generator's views disagree, the geometry's
     normal with the views' detail on it.
     """
-    has = views.has_normal
-    total, weight = gather(surface.points, surface.normals, views, caches,
+    has, count = views.has_normal, len(geometry)
+    total, weight = gather(viewed.sightings, views, count,
                            lambda i: views.normal[i] if has[i] else None)
     g = geometry
     if total is None:
         return g
-    smooth, directions, count = np.zeros_like(g), np.zeros_like(g), np.zeros(len(g))
+    smooth, directions, seen_by = np.zeros_like(g), np.zeros_like(g), np.zeros(count)
     for k in np.flatnonzero(has):
-        part, seen = gather(surface.points, surface.normals, views, caches,
+        part, seen = gather(viewed.sightings, views, count,
                             lambda i: _smoothed_normals(views, i) if i == k else None)
         smooth += part
         directions += unit(part)
-        count += seen > 0
+        seen_by += seen > 0
     seen = weight[:, None] > 0
     mean = np.where(seen, total / np.maximum(weight, 1e-12)[:, None], g)
     smooth = np.where(seen, smooth / np.maximum(weight, 1e-12)[:, None], g)
-    trust = np.where(count > 1, agreement(directions, count, MAP_AGREEMENT_DEG), 1.0)
+    trust = np.where(seen_by > 1, agreement(directions, seen_by, MAP_AGREEMENT_DEG), 1.0)
     return unit(g + (mean - smooth) + trust[:, None] * (smooth - g))
 
 
-def bake_normal_map(mesh, views=None, size: int = 1024, normal_fn=None) -> np.ndarray:
+def bake_normal_map(mesh, views=None, size: int = 1024, normal_fn=None,
+                    viewed: ViewedTexels = None) -> np.ndarray:
     """Tangent-space normal map (size, size, 3) uint8 (n * 0.5 + 0.5) of `mesh` (with UVs).
 
     The target world normals come from the normal maps of the ViewSet `views`, so that the map
@@ -334,7 +385,8 @@ def bake_normal_map(mesh, views=None, size: int = 1024, normal_fn=None) -> np.nd
     get `normal_fn(points (k, 3)) -> (k, 3)` when given (e.g. the full-resolution surface of a
     decimated mesh), else the interpolated mesh normal, i.e. flat (0.5, 0.5, 1). Without views
     `normal_fn` (e.g. the network's normal MLP) is the target everywhere; a callable passed as
-    `views` is taken as normal_fn. Encoded against the MikkTSpace frame of shading_normals(mesh),
+    `views` is taken as normal_fn; viewed: `view_texels(mesh, views, size)` where already made
+    (the colour map shares it). Encoded against the MikkTSpace frame of shading_normals(mesh),
     as Blender decodes it.
     """
     _require_uv(mesh, "bake_normal_map")
@@ -342,14 +394,15 @@ def bake_normal_map(mesh, views=None, size: int = 1024, normal_fn=None) -> np.nd
         views, normal_fn = None, views
     if views is None and normal_fn is None:
         raise ValueError("bake_normal_map needs views or normal_fn")
-    normals = shading_normals(mesh)
-    surface = texels(mesh, size, normals)
+    if views is not None:
+        viewed = _viewed(viewed, mesh, views, size)
+        normals, surface = viewed.normals, viewed.surface
+    else:
+        normals = shading_normals(mesh)
+        surface = texels(mesh, size, normals)
     prior = surface.normals if normal_fn is None else \
         unit(np.asarray(normal_fn(surface.points), dtype=np.float64))
-    if views is None:
-        target = prior
-    else:
-        target = _only_adding(surface, views, _prepare_views(mesh, views), prior)
+    target = prior if views is None else _only_adding(viewed, views, prior)
     t, b, n = _texel_frames(mesh, surface, normals)
     local = np.stack([np.sum(target * axis, axis=1) for axis in (t, b, n)], axis=1)
     encoded = np.round(np.clip(local * 0.5 + 0.5, 0.0, 1.0) * 255.0).astype(np.uint8)
