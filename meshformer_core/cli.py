@@ -7,6 +7,7 @@ fast and never fail on a broken torch.
 """
 
 import argparse
+import ctypes
 import json
 import os
 import sys
@@ -257,6 +258,23 @@ def _set_threads(threads: int) -> None:
             torch.set_num_threads(threads)
 
 
+def _keep_freed_memory() -> None:
+    """Under glibc, keep freed memory for the next arrays instead of handing it back to the
+    kernel: the engines make and drop arrays of megabytes by the thousand, and by default each
+    comes back as fresh pages whose first touch faults. Measured on a cow fit (docs/decisions.md,
+    "Fifteenth session"): minor page faults 320k -> 20k, system time 1.0-1.5 -> 0.2-0.3 s. Peak
+    memory is what the arrays need plus at most the trim threshold."""
+    if not sys.platform.startswith("linux"):
+        return
+    try:
+        libc = ctypes.CDLL("libc.so.6")
+    except OSError:  # another C library (musl): nothing to tune
+        return
+    m_trim_threshold, m_mmap_threshold = -1, -3  # glibc's malloc.h
+    libc.mallopt(m_mmap_threshold, 256 << 20)  # only arrays above 256 MB get pages of their own
+    libc.mallopt(m_trim_threshold, 512 << 20)  # freed memory is returned above 512 MB
+
+
 def _watch_parent(args) -> None:
     """With --parent-pid, or under a caller reading --progress jsonl (on POSIX, where a dead
     parent shows as a changed parent pid), exit once that parent is gone."""
@@ -294,6 +312,7 @@ def main(argv=None) -> int:
         return _wrong_interpreter(reporter, error)
     args = parser.parse_args(argv)
     _set_threads(args.threads)
+    _keep_freed_memory()
     _watch_parent(args)
     args.reporter = reporter
     try:

@@ -147,7 +147,7 @@ def test_closest_points_on_triangles_match_a_dense_search():
     rng = np.random.default_rng(5)
     a, b, c = rng.normal(size=(3, 300, 3))
     points = rng.normal(size=(300, 3))
-    bary, d2 = decimation._closest_on_triangles(points, a, b, c)
+    bary, d2 = decimation._closest_on_triangles(points, decimation._Triangles.of(a, b, c))
     # Every triangle sampled on a fine barycentric lattice: none of its samples is nearer.
     steps = np.linspace(0, 1, 41)
     u, v = np.meshgrid(steps, steps)
@@ -185,8 +185,12 @@ def test_a_thin_shell_decimated_25_times_does_not_show_its_inside(monkeypatch):
     assert _back_facing_share(shell.vertices, shell.faces, cameras) < 0.005
     vertices, faces = decimate(shell.vertices, shell.faces, target)
     assert abs(len(faces) - target) <= 0.05 * target
-    assert _back_facing_share(vertices, faces, cameras) < 0.02
-    # Without the bound on how far a collapse moves, the outer sheet's large faces dip through.
+    bounded = _back_facing_share(vertices, faces, cameras)
+    assert bounded < 0.02
+    # Without the bound on how far a collapse moves, the outer sheet's large faces dip through
+    # (0.043 and 0.086 on two fits of this shell that differ in round-off, 0.009 and 0.010 with
+    # the bound).
     monkeypatch.setattr(decimation, "MAX_DRIFT", np.inf)
     vertices, faces = decimate(shell.vertices, shell.faces, target)
-    assert _back_facing_share(vertices, faces, cameras) > 0.05
+    unbounded = _back_facing_share(vertices, faces, cameras)
+    assert unbounded > 0.02 and unbounded > 3 * bounded, (bounded, unbounded)

@@ -20,7 +20,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy import ndimage
 from scipy.sparse.csgraph import connected_components
-from scipy.sparse.linalg import spsolve
+from scipy.sparse.linalg import splu
 
 from meshformer_core.fit.agreement import choose_maps
 from meshformer_core.fit.coarse import silhouette_sdf
@@ -155,9 +155,14 @@ def _fill_anchor(anchor: np.ndarray, mask: np.ndarray, filled_confidence: float)
 
 def _solve_depth(diff, weight, step, mu, target):
     """argmin_x sum weight (diff x - step)^2 + sum mu (x - target)^2, by a sparse direct solve
-    (with a weak anchor CG would need thousands of iterations)."""
+    (with a weak anchor CG would need thousands of iterations). The normal equations are
+    symmetric positive definite, so SuperLU may order A^T + A and skip pivoting: 20-30% faster
+    than its defaults on these pixel grids, the same solution to 1e-10 (docs/decisions.md,
+    "Fifteenth session")."""
     lhs = (diff.T @ sp.diags(weight) @ diff + sp.diags(mu)).tocsc()
-    return spsolve(lhs, diff.T @ (weight * step) + mu * target)
+    factor = splu(lhs, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                  options={"SymmetricMode": True})
+    return factor.solve(diff.T @ (weight * step) + mu * target)
 
 
 def _integrate(normals_cam, mask, anchor, camera, anchor_weight, config: FitConfig,

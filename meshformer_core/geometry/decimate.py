@@ -17,6 +17,8 @@ applies the rest at once. The order is the greedy order up to that independence,
 accumulate across rounds as in the original algorithm.
 """
 
+from dataclasses import dataclass, fields
+
 import numpy as np
 from scipy import sparse
 from scipy.spatial import cKDTree
@@ -408,23 +410,49 @@ def decimate(vertices: np.ndarray, faces: np.ndarray, target_faces: int):
     return vertices, faces
 
 
-def _closest_on_triangles(p, a, b, c):
-    """Closest points of triangles (a, b, c) (k, 3) each to points p (k, 3): barycentrics (k, 3)
-    and squared distances (k,). Where p projects into its triangle the projection is the
+@dataclass
+class _Triangles:
+    """What the closest-point test needs of triangles (a, b, c): corner a, edges ab, ac (m, 3)
+    and the edges' dot products d00 = ab.ab, d01 = ab.ac, d11 = ac.ac and the Gram determinant
+    denom (m,): fixed per triangle, so a source surface computes them once for all queries."""
+
+    a: np.ndarray
+    ab: np.ndarray
+    ac: np.ndarray
+    d00: np.ndarray
+    d01: np.ndarray
+    d11: np.ndarray
+    denom: np.ndarray
+
+    @classmethod
+    def of(cls, a, b, c) -> "_Triangles":
+        ab, ac = b - a, c - a
+        d00, d01, d11 = (np.einsum("ij,ij->i", x, y) for x, y in ((ab, ab), (ab, ac), (ac, ac)))
+        return cls(a, ab, ac, d00, d01, d11, np.maximum(d00 * d11 - d01 * d01, 1e-30))
+
+    def take(self, index: np.ndarray) -> "_Triangles":
+        """The triangles at index (k,) int64 (np.take: row gathers by fancy indexing are ~10x
+        slower in numpy 1.26 and 2.x)."""
+        return _Triangles(*(np.take(getattr(self, f.name), index, axis=0)
+                            for f in fields(self)))
+
+
+def _closest_on_triangles(p, tri: _Triangles):
+    """Closest points of triangles `tri` (k of them) each to points p (k, 3): barycentrics
+    (k, 3) and squared distances (k,). Where p projects into its triangle the projection is the
     closest point; only the others search the three edges."""
-    ab, ac, ap = b - a, c - a, p - a
-    d00, d01, d11 = (np.einsum("ij,ij->i", x, y) for x, y in ((ab, ab), (ab, ac), (ac, ac)))
-    d20, d21 = np.einsum("ij,ij->i", ap, ab), np.einsum("ij,ij->i", ap, ac)
-    denom = np.maximum(d00 * d11 - d01 * d01, 1e-30)
-    v = (d11 * d20 - d01 * d21) / denom
-    w = (d00 * d21 - d01 * d20) / denom
+    ap = p - tri.a
+    d20, d21 = np.einsum("ij,ij->i", ap, tri.ab), np.einsum("ij,ij->i", ap, tri.ac)
+    v = (tri.d11 * d20 - tri.d01 * d21) / tri.denom
+    w = (tri.d00 * d21 - tri.d01 * d20) / tri.denom
     bary = np.column_stack([1.0 - v - w, v, w])
     inside = (bary >= 0).all(axis=1)
     best = np.full(len(p), np.inf)
-    offset = v[inside, None] * ab[inside] + w[inside, None] * ac[inside] - ap[inside]
+    offset = v[inside, None] * tri.ab[inside] + w[inside, None] * tri.ac[inside] - ap[inside]
     best[inside] = np.einsum("ij,ij->i", offset, offset)
     out = np.flatnonzero(~inside)
-    corners = (a[out], b[out], c[out])
+    a = tri.a[out]
+    corners = (a, a + tri.ab[out], a + tri.ac[out])
     q = p[out]
     for i, j in ((0, 1), (1, 2), (2, 0)):
         start, edge = corners[i], corners[j] - corners[i]
@@ -456,7 +484,9 @@ class SourceNormals:
         self.vertices = np.asarray(vertices, dtype=np.float64)
         self.faces = np.asarray(faces, dtype=np.int64)
         self.normals = vertex_normals(self.vertices, self.faces)
-        self.tree = cKDTree(self.vertices[self.faces].mean(axis=1))
+        corners = np.take(self.vertices, self.faces, axis=0)
+        self.triangles = _Triangles.of(corners[:, 0], corners[:, 1], corners[:, 2])
+        self.tree = cKDTree(corners.mean(axis=1))
 
     def __call__(self, points: np.ndarray) -> np.ndarray:
         points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
@@ -464,13 +494,10 @@ class SourceNormals:
         out = np.zeros((len(points), 3))
         for start in range(0, len(points), self.CHUNK):
             p = points[start:start + self.CHUNK]
-            _, cand = self.tree.query(p, k=k)
-            cand = cand.reshape(len(p), k)
-            tri = self.vertices[self.faces[cand.reshape(-1)]]
-            bary, d2 = _closest_on_triangles(np.repeat(p, k, axis=0), tri[:, 0], tri[:, 1],
-                                             tri[:, 2])
+            cand = self.tree.query(p, k=k, workers=-1)[1].reshape(-1)
+            bary, d2 = _closest_on_triangles(np.repeat(p, k, axis=0), self.triangles.take(cand))
             pick = np.argmin(d2.reshape(len(p), k), axis=1)
             rows = np.arange(len(p)) * k + pick
-            corner_normals = self.normals[self.faces[cand.reshape(-1)[rows]]]
+            corner_normals = np.take(self.normals, self.faces[cand[rows]], axis=0)
             out[start:start + len(p)] = np.einsum("kj,kjc->kc", bary[rows], corner_normals)
         return out / np.maximum(np.linalg.norm(out, axis=1, keepdims=True), 1e-20)
