@@ -83,3 +83,33 @@ def test_first_round_depths_see_through_the_hull_of_a_torus():
         return np.abs(depths[up][seen] - truth[seen]).mean()
 
     assert error(DEFAULT.anchor_first) < 0.01 < 0.03 < error(DEFAULT.anchor_first[:1])  # 0.003, 0.044
+
+
+def test_the_depth_solve_is_the_least_squares_solution_with_a_weak_or_a_firm_anchor(monkeypatch):
+    # A 30 x 30 pixel grid's neighbour differences with random steps and weights (some cut):
+    # the firm anchor must be solved by the iterations alone, the weak one by the factorisation.
+    import scipy.sparse as sp
+
+    from meshformer_core.fit import depth
+
+    rng = np.random.default_rng(3)
+    index = np.arange(900).reshape(30, 30)
+    a = np.concatenate([index[:, :-1].ravel(), index[:-1].ravel()])
+    b = np.concatenate([index[:, 1:].ravel(), index[1:].ravel()])
+    rows = np.arange(len(a))
+    diff = sp.csr_matrix((np.r_[-np.ones(len(a)), np.ones(len(a))],
+                          (np.r_[rows, rows], np.r_[a, b])), shape=(len(a), 900))
+    weight = np.where(rng.random(len(a)) < 0.1, 0.0, rng.uniform(0.2, 1.0, len(a)))
+    step, target = rng.normal(0, 0.01, len(a)), rng.normal(1.0, 0.05, 900)
+    factorise = depth.splu
+    for anchor in (1e-6, 2e-2):
+        # Filled-in anchors (here one pixel in ten) are a hundred times weaker.
+        mu = anchor * np.where(rng.random(900) < 0.1, 0.01, 1.0)
+        dense = diff.T.toarray() @ np.diag(weight) @ diff.toarray() + np.diag(mu)
+        exact = np.linalg.solve(dense, diff.T @ (weight * step) + mu * target)
+        if anchor >= depth.ITERATIVE_ANCHOR:
+            monkeypatch.setattr(depth, "splu", None)  # no fallback
+        else:
+            monkeypatch.setattr(depth, "splu", factorise)
+        np.testing.assert_allclose(depth._solve_depth(diff, weight, step, mu, target), exact,
+                                   atol=1e-8)

@@ -20,7 +20,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy import ndimage
 from scipy.sparse.csgraph import connected_components
-from scipy.sparse.linalg import splu
+from scipy.sparse.linalg import cg, splu
 
 from meshformer_core.fit.agreement import choose_maps
 from meshformer_core.fit.coarse import silhouette_sdf
@@ -29,6 +29,9 @@ from meshformer_core.geometry.cameras import camera_rays, camera_to_world, pixel
 from meshformer_core.geometry.raster import rasterize
 from meshformer_core.shared import layout
 from meshformer_core.shared.errors import InputError
+
+ITERATIVE_ANCHOR = 1e-2  # median anchor weight from which the depth solve iterates (_solve_depth)
+ITERATIVE_MAX = 1000  # CG iterations before it falls back to the factorisation
 
 
 def depth_unit(camera) -> float:
@@ -154,15 +157,24 @@ def _fill_anchor(anchor: np.ndarray, mask: np.ndarray, filled_confidence: float)
 
 
 def _solve_depth(diff, weight, step, mu, target):
-    """argmin_x sum weight (diff x - step)^2 + sum mu (x - target)^2, by a sparse direct solve
-    (with a weak anchor CG would need thousands of iterations). The normal equations are
-    symmetric positive definite, so SuperLU may order A^T + A and skip pivoting: 20-30% faster
-    than its defaults on these pixel grids, the same solution to 1e-10 (docs/decisions.md,
+    """argmin_x sum weight (diff x - step)^2 + sum mu (x - target)^2.
+
+    The normal equations are symmetric positive definite. With a firm anchor (median mu at
+    least ITERATIVE_ANCHOR: the later rounds) they are well conditioned, and Jacobi-preconditioned
+    CG from the target converges in ~200 iterations, 3x faster than a factorisation. With a
+    weak one CG would need thousands, so SuperLU factorises, ordering A^T + A without pivoting
+    (20-30% faster than its defaults). Both give the same solution to 1e-10 (docs/decisions.md,
     "Fifteenth session")."""
     lhs = (diff.T @ sp.diags(weight) @ diff + sp.diags(mu)).tocsc()
+    rhs = diff.T @ (weight * step) + mu * target
+    if np.median(mu) >= ITERATIVE_ANCHOR:
+        x, info = cg(lhs, rhs, x0=target, rtol=1e-10, atol=0.0, maxiter=ITERATIVE_MAX,
+                     M=sp.diags(1.0 / lhs.diagonal()))
+        if info == 0:
+            return x
     factor = splu(lhs, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
                   options={"SymmetricMode": True})
-    return factor.solve(diff.T @ (weight * step) + mu * target)
+    return factor.solve(rhs)
 
 
 def _integrate(normals_cam, mask, anchor, camera, anchor_weight, config: FitConfig,
