@@ -25,12 +25,25 @@ def test_write_outputs_writes_everything(tmp_path):
     assert os.listdir(tmp_path) == ["result"]  # no staging folder left beside it
 
 
+def test_each_texture_is_encoded_once_and_the_glb_embeds_the_files_bytes(tmp_path, monkeypatch):
+    from meshformer_core.formats import png
+
+    encoded = []
+    encode = png.png_bytes
+    monkeypatch.setattr(png, "png_bytes", lambda image: encoded.append(image) or encode(image))
+    outputs = output.write_outputs(textured_mesh(), str(tmp_path / "result"), {})
+    assert len(encoded) == 2  # the albedo and the normal map, for the GLB and the OBJ alike
+    glb = open(outputs["glb"], "rb").read()
+    for key in ("albedo", "normal"):
+        assert open(outputs[key], "rb").read() in glb
+
+
 def test_existing_output_is_replaced_only_after_success(tmp_path, monkeypatch):
     out = tmp_path / "result"
     out.mkdir()
     (out / "old.txt").write_text("previous run")
 
-    def broken(mesh, path):
+    def broken(mesh, path, textures):
         open(path, "wb").write(b"half")
         raise RuntimeError("disk full")
 

@@ -17,7 +17,7 @@ import struct
 import numpy as np
 
 from meshformer_core.formats import GENERATOR, ROUGHNESS
-from meshformer_core.formats.png import png_bytes
+from meshformer_core.formats.png import texture_pngs
 from meshformer_core.geometry.meshops import shading_normals
 from meshformer_core.shared.axes import WORLD_TO_Y_UP
 
@@ -82,28 +82,30 @@ class _GlbBuffer:
         return data + b"\0" * ((-len(data)) % 4)
 
 
-def _material(mesh, buffer: _GlbBuffer, gltf: dict) -> dict:
-    """The PBR material of `mesh` (textures embedded as PNG bufferViews)."""
+def _material(mesh, buffer: _GlbBuffer, gltf: dict, textures: dict) -> dict:
+    """The PBR material of `mesh`, its textures (`texture_pngs`) embedded as bufferViews."""
     pbr = {"metallicFactor": 0.0, "roughnessFactor": ROUGHNESS}
     material = {"name": "meshformer", "pbrMetallicRoughness": pbr, "doubleSided": False}
 
-    def texture(image) -> dict:
-        gltf["images"].append({"bufferView": buffer.view(png_bytes(image)),
+    def texture(png: bytes) -> dict:
+        gltf["images"].append({"bufferView": buffer.view(png),
                                "mimeType": "image/png"})
         gltf["textures"].append({"sampler": 0, "source": len(gltf["images"]) - 1})
         return {"index": len(gltf["textures"]) - 1}
 
-    if mesh.uv is not None and mesh.albedo is not None:
-        pbr["baseColorTexture"] = texture(mesh.albedo)
-    if mesh.uv is not None and mesh.normal_map is not None:
-        material["normalTexture"] = texture(mesh.normal_map)
+    if "albedo" in textures:
+        pbr["baseColorTexture"] = texture(textures["albedo"])
+    if "normal" in textures:
+        material["normalTexture"] = texture(textures["normal"])
     return material
 
 
-def glb_bytes(mesh) -> bytes:
+
+def glb_bytes(mesh, textures=None) -> bytes:
     """The GLB (glTF 2.0 binary) file contents of `mesh`: one node, one primitive with POSITION,
     NORMAL, TEXCOORD_0 (when the mesh has UVs) and COLOR_0 (vertex colours, linear, when it has
-    them and no colour texture), uint32 indices and one PBR material."""
+    them and no colour texture), uint32 indices and one PBR material. textures: the mesh's
+    `texture_pngs` where already encoded."""
     buffer = _GlbBuffer()
     gltf = {"asset": {"version": "2.0", "generator": GENERATOR}, "scene": 0,
             "scenes": [{"nodes": [0]}], "nodes": [{"name": "meshformer", "mesh": 0}],
@@ -120,7 +122,8 @@ def glb_bytes(mesh) -> bytes:
         attributes["COLOR_0"] = buffer.accessor(srgb_to_linear(mesh.vertex_colors), "VEC3",
                                                 _ARRAY_BUFFER)
     indices = buffer.accessor(mesh.faces.reshape(-1), "SCALAR", _ELEMENT_ARRAY_BUFFER)
-    gltf["materials"] = [_material(mesh, buffer, gltf)]
+    textures = texture_pngs(mesh) if textures is None else textures
+    gltf["materials"] = [_material(mesh, buffer, gltf, textures)]
     gltf["meshes"] = [{"name": "meshformer", "primitives": [
         {"attributes": attributes, "indices": indices, "material": 0, "mode": 4}]}]
     for key in ("images", "textures"):
@@ -139,9 +142,9 @@ def glb_bytes(mesh) -> bytes:
                      struct.pack("<II", len(binary), _CHUNK_BIN), binary])
 
 
-def write_glb(mesh, path: str) -> str:
+def write_glb(mesh, path: str, textures=None) -> str:
     """Write `mesh` as a GLB file at `path`, a path inside an atomic.staged folder (this writes
-    in place); its absolute path."""
+    in place); its absolute path. textures: the mesh's `texture_pngs` where already encoded."""
     with open(path, "wb") as f:
-        f.write(glb_bytes(mesh))
+        f.write(glb_bytes(mesh, textures))
     return os.path.abspath(path)

@@ -13,7 +13,7 @@ import numpy as np
 from PIL import Image
 
 from meshformer_core.formats import GENERATOR, ROUGHNESS
-from meshformer_core.formats.png import png_bytes
+from meshformer_core.formats.png import texture_pngs
 from meshformer_core.geometry.meshops import shading_normals
 from meshformer_core.shared.axes import WORLD_TO_Y_UP
 
@@ -54,13 +54,14 @@ def _mtl_text(albedo_name, normal_name) -> str:
     return "\n".join(lines) + "\n"
 
 
-def write_obj(mesh, path: str, albedo_name=None, normal_name=None) -> dict:
+def write_obj(mesh, path: str, albedo_name=None, normal_name=None, textures=None) -> dict:
     """Write `mesh` as OBJ at `path` with its MTL (same stem) and PNG textures beside it.
 
     The textures are named `albedo_name` / `normal_name` (default STEM_albedo.png,
     STEM_normal.png); a texture the mesh lacks (or that has no UVs to map it) is not written.
     Returns the absolute paths written: {obj, mtl, albedo?, normal?}. Writes in place: `path`
-    lies in an atomic.staged folder (mesh_io.save_mesh, output.write_outputs).
+    lies in an atomic.staged folder (mesh_io.save_mesh, output.write_outputs). textures: the
+    mesh's `png.texture_pngs` where already encoded.
     """
     folder, stem = os.path.dirname(os.path.abspath(path)), os.path.splitext(os.path.basename(path))[0]
     textured = mesh.uv is not None
@@ -73,11 +74,12 @@ def write_obj(mesh, path: str, albedo_name=None, normal_name=None) -> dict:
         f.write(_obj_text(mesh, stem + ".mtl"))
     with open(written["mtl"], "w") as f:
         f.write(_mtl_text(names["albedo"], names["normal"]))
-    for key, image in (("albedo", mesh.albedo), ("normal", mesh.normal_map)):
+    textures = texture_pngs(mesh) if textures is None else textures
+    for key in ("albedo", "normal"):
         if names[key]:
             written[key] = os.path.join(folder, names[key])
             with open(written[key], "wb") as f:
-                f.write(png_bytes(image))
+                f.write(textures[key])
     return written
 
 

@@ -9,6 +9,7 @@ import numpy as np
 from meshformer_core.formats import atomic
 from meshformer_core.formats.gltf import write_glb
 from meshformer_core.formats.obj import write_obj
+from meshformer_core.formats.png import texture_pngs
 
 
 def _json_default(value):
@@ -28,8 +29,10 @@ def write_outputs(mesh, out_dir: str, report: dict) -> dict:
     written raises InputError."""
     out_dir = os.path.abspath(out_dir)
     with atomic.replaced_folder(out_dir) as staging:
-        write_glb(mesh, os.path.join(staging, "mesh.glb"))
-        written = write_obj(mesh, os.path.join(staging, "mesh.obj"), "albedo.png", "normal.png")
+        textures = texture_pngs(mesh)  # both files carry the same PNGs: encoded once
+        write_glb(mesh, os.path.join(staging, "mesh.glb"), textures)
+        written = write_obj(mesh, os.path.join(staging, "mesh.obj"), "albedo.png", "normal.png",
+                            textures)
         with open(os.path.join(staging, "report.json"), "w") as f:
             json.dump(report, f, indent=2, default=_json_default)
     names = {key: os.path.basename(path) for key, path in written.items()}

@@ -165,3 +165,14 @@ def png_bytes(image: np.ndarray) -> bytes:
     buffer = io.BytesIO()
     Image.fromarray(np.ascontiguousarray(image, dtype=np.uint8)).save(buffer, format="PNG")
     return buffer.getvalue()
+
+
+def texture_pngs(mesh) -> dict:
+    """The PNG file contents of the textures `mesh` maps: {"albedo"?: bytes, "normal"?: bytes}
+    (none without UVs). Encoding is a good part of writing a mesh: a caller writing one mesh
+    to several files encodes once and passes the result on."""
+    if mesh.uv is None:
+        return {}
+    return {key: png_bytes(image) for key, image in (("albedo", mesh.albedo),
+                                                      ("normal", mesh.normal_map))
+            if image is not None}
