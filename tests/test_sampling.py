@@ -23,10 +23,11 @@ def test_texture_lookup_is_v_up_and_bilinear():
 
 def test_bilinear_sampling_is_one_rule_for_scalar_and_multichannel_images():
     image = np.arange(20, dtype=float).reshape(4, 5)
-    xy = np.array([[0.5, 0.5], [1.0, 1.0], [2.25, 3.0], [-3.0, 9.0]])
+    xy = np.array([[0.5, 0.5], [1.0, 1.0], [2.25, 3.0], [-3.0, 9.0], [4.5, 3.5], [7.0, 1.5]])
     scalar = sample_bilinear(image, xy)
-    # Pixel centres are exact, a point between four centres is their mean, outside is clamped.
-    np.testing.assert_allclose(scalar, [0.0, 3.0, (11.75 + 16.75) / 2, 15.0])
+    # Pixel centres are exact, a point between four centres is their mean, outside is clamped
+    # (also past the last column and row).
+    np.testing.assert_allclose(scalar, [0.0, 3.0, (11.75 + 16.75) / 2, 15.0, 19.0, 9.0])
     stacked = sample_bilinear(np.stack([image, 2 * image], axis=-1), xy)
     np.testing.assert_allclose(stacked, np.stack([scalar, 2 * scalar], axis=1))
 

@@ -25,19 +25,39 @@ def unit(v: np.ndarray) -> np.ndarray:
 
 def sample_bilinear(image: np.ndarray, xy: np.ndarray) -> np.ndarray:
     """Bilinear sampling of image (h, w) or (h, w, c) at image coordinates xy (n, 2), clamped to
-    the border pixels -> (n,) or (n, c) float64 (scipy's map_coordinates, in C)."""
+    the border pixels -> (n,) or (n, c) float64."""
     return sample_bilinear_xy(image, xy[:, 0], xy[:, 1])
 
 
 def sample_bilinear_xy(image: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
     """`sample_bilinear` at image coordinates given apart, x (n,) and y (n,): no (n, 2) array
-    to build where the caller has them apart."""
+    to build where the caller has them apart.
+
+    One channel goes to scipy's map_coordinates (in C). Several share the four neighbours'
+    weights and read each channel with flat 1-D takes: 2-3x faster than map_coordinates per
+    channel (docs/decisions.md, "Fifteenth session")."""
     image = np.asarray(image, dtype=np.float64)
-    coords = np.stack([y - 0.5, x - 0.5])
     if image.ndim == 2:
-        return ndimage.map_coordinates(image, coords, order=1, mode="nearest")
-    return np.stack([ndimage.map_coordinates(image[..., c], coords, order=1, mode="nearest")
-                     for c in range(image.shape[2])], axis=1)
+        return ndimage.map_coordinates(image, np.stack([y - 0.5, x - 0.5]), order=1,
+                                       mode="nearest")
+    h, w = image.shape[:2]
+    u = np.clip(x - 0.5, 0.0, w - 1.0)
+    v = np.clip(y - 0.5, 0.0, h - 1.0)
+    u0, v0 = u.astype(np.int64), v.astype(np.int64)
+    fu, fv = u - u0, v - v0
+    top_left = v0 * w + u0
+    # The right and lower neighbours; on the last column and row, the pixel itself.
+    right = top_left + (u0 < w - 1)
+    below = top_left + np.where(v0 < h - 1, w, 0)
+    below_right = below + (right - top_left)
+    planes = np.ascontiguousarray(image.reshape(h * w, -1).T)  # (c, h * w)
+    out = np.empty((len(u), len(planes)))
+    for c, plane in enumerate(planes):
+        a, b = plane.take(top_left), plane.take(right)
+        d, e = plane.take(below), plane.take(below_right)
+        upper = a + fu * (b - a)
+        out[:, c] = upper + fv * (d + fu * (e - d) - upper)
+    return out
 
 
 def sample_masked(image: np.ndarray, mask: np.ndarray, xy: np.ndarray):
