@@ -64,7 +64,7 @@ def deep_inside(points: np.ndarray, occupancy: np.ndarray, sparse: SparseGrid) -
     occupied coarse voxel that the band left out. They must stay inside, or the surface would
     open there."""
     selected = np.zeros_like(occupancy)
-    selected[tuple(np.unique(sparse.coords // sparse.factor, axis=0).T)] = True
+    selected[tuple((sparse.coords // sparse.factor).T)] = True  # repeats set it again
     interior = occupancy & ~selected
     cells = (points[:, None, :] - CORNERS[None]) // sparse.factor  # the 8 voxels around a point
     cells = np.clip(cells, 0, occupancy.shape[0] - 1)
