@@ -90,3 +90,16 @@ def test_graph_laplacian_counts_every_edge_once_and_vanishes_on_constants():
     # Positive semi-definite, with one zero eigenvalue per connected component.
     eigen = np.linalg.eigvalsh(laplacian)
     assert eigen.min() > -1e-9 and np.sum(eigen < 1e-9) == 1
+
+
+def test_edge_index_answers_for_the_faces_it_is_given_even_when_they_change_in_place():
+    from meshformer_core.geometry.meshops import edge_index
+
+    faces = OCTAHEDRON_F.astype(np.int64).copy()
+    edges, inverse = edge_index(faces)
+    assert len(edges) == 12 and not edges.flags.writeable  # shared: nobody may write into it
+    np.testing.assert_array_equal(np.sort(faces[:, [0, 1]], axis=1), edges[inverse[:, 0]])
+    faces[0] = faces[0, ::-1]  # the same array, another mesh: the kept answer must not return
+    again, inverse = edge_index(faces)
+    np.testing.assert_array_equal(np.sort(faces[:, [0, 1]], axis=1), again[inverse[:, 0]])
+    assert edge_index(faces.copy())[0] is again  # equal faces: the kept answer

@@ -7,6 +7,8 @@ outside (geometry/mesh.py). Every tunable is an argument: the callers' configura
 (fit/config.py) hold the values.
 """
 
+import hashlib
+
 import numpy as np
 import scipy.sparse as sp
 
@@ -37,14 +39,29 @@ def faces_around(vertex_ids: np.ndarray, incidence) -> np.ndarray:
     return np.unique(face[start[vertex_ids][owner] + offset])
 
 
+_last_edge_index = {}  # the faces' digest -> their edge_index (read-only): one entry
+
+
 def edge_index(faces: np.ndarray):
     """Undirected edges of a triangle mesh: edges (e, 2) int64, each once, lower index first, and
-    inverse (m, 3) int64, the edge of each face's sides 01, 12, 20."""
-    sides = np.sort(np.asarray(faces, dtype=np.int64)[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
-    n = int(sides.max()) + 1 if len(sides) else 1
-    # 1-D keys sort far faster than rows.
-    keys, inverse = np.unique(sides[:, 0] * n + sides[:, 1], return_inverse=True)
-    return np.stack([keys // n, keys % n], axis=1), inverse.reshape(-1, 3)
+    inverse (m, 3) int64, the edge of each face's sides 01, 12, 20 (both read-only).
+
+    The last mesh's answer is kept, keyed by a digest of its faces: the enhancement's passes, the
+    relaxations between them and the silhouette fits ask again for the same faces (24 times in a
+    default fit; hashing 120k faces takes 3 ms, the edges 30 ms)."""
+    faces = np.ascontiguousarray(faces, dtype=np.int64)
+    key = (faces.shape, hashlib.blake2b(faces.view(np.uint8), digest_size=16).digest())
+    if key not in _last_edge_index:
+        sides = np.sort(faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
+        n = int(sides.max()) + 1 if len(sides) else 1
+        # 1-D keys sort far faster than rows.
+        keys, inverse = np.unique(sides[:, 0] * n + sides[:, 1], return_inverse=True)
+        answer = np.stack([keys // n, keys % n], axis=1), inverse.reshape(-1, 3)
+        for array in answer:
+            array.setflags(write=False)
+        _last_edge_index.clear()
+        _last_edge_index[key] = answer
+    return _last_edge_index[key]
 
 
 def unique_edges(faces: np.ndarray) -> np.ndarray:
