@@ -175,7 +175,7 @@ def _prepare_views(mesh, views):
             for i in range(views.n)]
 
 
-def _view_weight(points, normals, views, i, cache: _View) -> _Seen:
+def _sighting(points, normals, views, i, cache: _View) -> _Seen:
     """Where view i sees points (k, 3) with unit normals (k, 3), and with what weight."""
     camera = views.camera(i)
     xy, depth = project(points, camera)
@@ -202,7 +202,7 @@ def _view_weight(points, normals, views, i, cache: _View) -> _Seen:
 def _sightings(points, normals, views, caches) -> list:
     """One _Seen per view of points (k, 3) with unit normals (k, 3); caches from
     _prepare_views."""
-    return [_view_weight(points, normals, views, i, cache) for i, cache in enumerate(caches)]
+    return [_sighting(points, normals, views, i, cache) for i, cache in enumerate(caches)]
 
 
 def gather(sightings, views, count: int, image_of):
