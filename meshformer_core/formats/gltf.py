@@ -82,8 +82,8 @@ class _GlbBuffer:
         return data + b"\0" * ((-len(data)) % 4)
 
 
-def _material(mesh, buffer: _GlbBuffer, gltf: dict, textures: dict) -> dict:
-    """The PBR material of `mesh`, its textures (`texture_pngs`) embedded as bufferViews."""
+def _material(buffer: _GlbBuffer, gltf: dict, textures: dict) -> dict:
+    """The PBR material of a mesh, its textures (`texture_pngs`) embedded as bufferViews."""
     pbr = {"metallicFactor": 0.0, "roughnessFactor": ROUGHNESS}
     material = {"name": "meshformer", "pbrMetallicRoughness": pbr, "doubleSided": False}
 
@@ -98,7 +98,6 @@ def _material(mesh, buffer: _GlbBuffer, gltf: dict, textures: dict) -> dict:
     if "normal" in textures:
         material["normalTexture"] = texture(textures["normal"])
     return material
-
 
 
 def glb_bytes(mesh, textures=None) -> bytes:
@@ -123,7 +122,7 @@ def glb_bytes(mesh, textures=None) -> bytes:
                                                 _ARRAY_BUFFER)
     indices = buffer.accessor(mesh.faces.reshape(-1), "SCALAR", _ELEMENT_ARRAY_BUFFER)
     textures = texture_pngs(mesh) if textures is None else textures
-    gltf["materials"] = [_material(mesh, buffer, gltf, textures)]
+    gltf["materials"] = [_material(buffer, gltf, textures)]
     gltf["meshes"] = [{"name": "meshformer", "primitives": [
         {"attributes": attributes, "indices": indices, "material": 0, "mode": 4}]}]
     for key in ("images", "textures"):

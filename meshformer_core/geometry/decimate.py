@@ -431,8 +431,8 @@ class _Triangles:
         return cls(a, ab, ac, d00, d01, d11, np.maximum(d00 * d11 - d01 * d01, 1e-30))
 
     def take(self, index: np.ndarray) -> "_Triangles":
-        """The triangles at index (k,) int64 (np.take: row gathers by fancy indexing are ~10x
-        slower in numpy 1.26 and 2.x)."""
+        """The triangles at index (k,) int64 (np.take: row gathers by fancy indexing are 4-10x
+        slower in numpy 1.26 and 2.5)."""
         return _Triangles(*(np.take(getattr(self, f.name), index, axis=0)
                             for f in fields(self)))
 
