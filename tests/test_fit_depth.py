@@ -107,7 +107,7 @@ def test_the_depth_solve_is_the_least_squares_solution_with_a_weak_or_a_firm_anc
         mu = anchor * np.where(rng.random(900) < 0.1, 0.01, 1.0)
         dense = diff.T.toarray() @ np.diag(weight) @ diff.toarray() + np.diag(mu)
         exact = np.linalg.solve(dense, diff.T @ (weight * step) + mu * target)
-        if anchor >= depth.ITERATIVE_ANCHOR:
+        if anchor >= DEFAULT.iterative_anchor:
             monkeypatch.setattr(depth, "splu", None)  # no fallback
         else:
             monkeypatch.setattr(depth, "splu", factorise)

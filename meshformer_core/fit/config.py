@@ -124,6 +124,12 @@ class FitConfig:
     hull's phantom volume)."""
     anchor_later: tuple = (2e-2,)
     """anchor weights in later rounds, to the fused surface of the previous round."""
+    iterative_anchor: float = 1e-2
+    """median anchor weight from which a depth map is solved by conjugate gradients from its
+    anchor instead of a factorisation (depth._solve_depth): well conditioned there, 3x faster,
+    the same solution to 1e-10. A speed setting: the result does not depend on it."""
+    iterative_max: int = 1000
+    """CG iterations before the depth solve falls back to the factorisation."""
     looser_margin: float = 0.5
     """share of the firmer map's silhouette misfit that a looser anchor's map must stay under to
     replace it."""

@@ -30,9 +30,6 @@ from meshformer_core.geometry.raster import rasterize
 from meshformer_core.shared import layout
 from meshformer_core.shared.errors import InputError
 
-ITERATIVE_ANCHOR = 1e-2  # median anchor weight from which the depth solve iterates (_solve_depth)
-ITERATIVE_MAX = 1000  # CG iterations before it falls back to the factorisation
-
 
 def depth_unit(camera) -> float:
     """The depth scale (metres) of an orthographic camera's depth maps: the distance at which the
@@ -156,19 +153,19 @@ def _fill_anchor(anchor: np.ndarray, mask: np.ndarray, filled_confidence: float)
     return depth[tuple(nearest)], np.where(valid, 1.0, filled_confidence)
 
 
-def _solve_depth(diff, weight, step, mu, target):
+def _solve_depth(diff, weight, step, mu, target, config: FitConfig = DEFAULT):
     """argmin_x sum weight (diff x - step)^2 + sum mu (x - target)^2.
 
     The normal equations are symmetric positive definite. With a firm anchor (median mu at
-    least ITERATIVE_ANCHOR: the later rounds) they are well conditioned, and Jacobi-preconditioned
+    least config.iterative_anchor: the later rounds) they are well conditioned, and Jacobi-preconditioned
     CG from the target converges in ~200 iterations, 3x faster than a factorisation. With a
     weak one CG would need thousands, so SuperLU factorises, ordering A^T + A without pivoting
     (20-30% faster than its defaults). Both give the same solution to 1e-10 (docs/decisions.md,
     "Fifteenth session")."""
     lhs = (diff.T @ sp.diags(weight) @ diff + sp.diags(mu)).tocsc()
     rhs = diff.T @ (weight * step) + mu * target
-    if np.median(mu) >= ITERATIVE_ANCHOR:
-        x, info = cg(lhs, rhs, x0=target, rtol=1e-10, atol=0.0, maxiter=ITERATIVE_MAX,
+    if np.median(mu) >= config.iterative_anchor:
+        x, info = cg(lhs, rhs, x0=target, rtol=1e-10, atol=0.0, maxiter=config.iterative_max,
                      M=sp.diags(1.0 / lhs.diagonal()))
         if info == 0:
             return x
@@ -203,7 +200,7 @@ def _integrate(normals_cam, mask, anchor, camera, anchor_weight, config: FitConf
                           (np.concatenate([np.arange(len(a))] * 2),
                            np.concatenate([index[a], index[b]]))), shape=(len(a), n))
     mu = anchor_weight * anchor_conf.reshape(-1)[pixels]
-    x = _solve_depth(diff, weight, step, mu, anchor_x[pixels])
+    x = _solve_depth(diff, weight, step, mu, anchor_x[pixels], config)
     depth = np.full(h * w, np.inf)
     depth[pixels] = x if camera.orthographic else np.exp(x)
     cos = np.clip(-np.einsum("ij,ij->i", normals, rays) / np.linalg.norm(rays, axis=1), 0, 1)
