@@ -27,9 +27,9 @@ All arrays are world frame (Z up); faces counter-clockwise seen from outside.
 
 import numpy as np
 import scipy.sparse as sp
-from scipy.sparse.linalg import cg
 
 from meshformer_core.geometry.cameras import directions_to_camera, project
+from meshformer_core.geometry.linalg import solve_spd
 from meshformer_core.geometry.mesh import vertex_normals
 from meshformer_core.geometry.meshops import edge_lengths
 from meshformer_core.geometry.raster import rasterize
@@ -64,16 +64,6 @@ def _normal_system(vertices, directions, faces, targets, weights, lam, offsets):
     a = sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
                       shape=(3 * len(faces) + n, n))
     return a, np.concatenate(rhs)
-
-
-def _solve_spd(matrix, rhs, tol=1e-6):
-    """Solve the SPD system by Jacobi-preconditioned conjugate gradients (the matrix is a
-    well-conditioned shifted Laplacian: tens of iterations, far cheaper than a factorisation)."""
-    inv_diag = 1.0 / matrix.diagonal()
-    precond = sp.diags(inv_diag)
-    # Without convergence in maxiter the last iterate is still a good descent: keep it.
-    x, _ = cg(matrix, rhs, rtol=tol, atol=0.0, maxiter=2000, M=precond)
-    return x
 
 
 def _move_directions(normals, targets, weights):
@@ -114,7 +104,9 @@ def combine_positions_normals(vertices, faces, target_normals, weights=None, lam
             break
         offsets = np.einsum("ij,ij->i", v - anchor, directions)
         a, b = _normal_system(v, directions, faces, targets, w, lam, offsets)
-        d = _solve_spd((a.T @ a).tocsr(), a.T @ b)
+        # A well-conditioned shifted Laplacian: tens of CG iterations, far cheaper than a
+        # factorisation; without convergence the last iterate is still a good descent: kept.
+        d, _ = solve_spd((a.T @ a).tocsr(), a.T @ b)
         v = v + d[:, None] * directions
     return v
 

@@ -20,12 +20,13 @@ import numpy as np
 import scipy.sparse as sp
 from scipy import ndimage
 from scipy.sparse.csgraph import connected_components
-from scipy.sparse.linalg import cg, splu
+from scipy.sparse.linalg import splu
 
 from meshformer_core.fit.agreement import choose_maps
 from meshformer_core.fit.coarse import silhouette_sdf
 from meshformer_core.fit.config import DEFAULT, FitConfig
 from meshformer_core.geometry.cameras import camera_rays, camera_to_world, pixels_to_metres
+from meshformer_core.geometry.linalg import solve_spd
 from meshformer_core.geometry.raster import rasterize
 from meshformer_core.shared import layout
 from meshformer_core.shared.errors import InputError
@@ -157,17 +158,16 @@ def _solve_depth(diff, weight, step, mu, target, config: FitConfig = DEFAULT):
     """argmin_x sum weight (diff x - step)^2 + sum mu (x - target)^2.
 
     The normal equations are symmetric positive definite. With a firm anchor (median mu at
-    least config.iterative_anchor: the later rounds) they are well conditioned, and Jacobi-preconditioned
-    CG from the target converges in ~200 iterations, 3x faster than a factorisation. With a
-    weak one CG would need thousands, so SuperLU factorises, ordering A^T + A without pivoting
-    (20-30% faster than its defaults). Both give the same solution to 1e-10 (docs/decisions.md,
+    least config.iterative_anchor: the later rounds) they are well conditioned, and
+    Jacobi-preconditioned CG from the target converges in ~200 iterations, 3x faster than a
+    factorisation. With a weak one CG would need thousands, so SuperLU factorises, ordering
+    A^T + A without pivoting (20-30% faster than its defaults). Both give the same solution to 1e-10 (docs/decisions.md,
     "Fifteenth session")."""
     lhs = (diff.T @ sp.diags(weight) @ diff + sp.diags(mu)).tocsc()
     rhs = diff.T @ (weight * step) + mu * target
     if np.median(mu) >= config.iterative_anchor:
-        x, info = cg(lhs, rhs, x0=target, rtol=1e-10, atol=0.0, maxiter=config.iterative_max,
-                     M=sp.diags(1.0 / lhs.diagonal()))
-        if info == 0:
+        x, converged = solve_spd(lhs, rhs, target, rtol=1e-10, maxiter=config.iterative_max)
+        if converged:
             return x
     factor = splu(lhs, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
                   options={"SymmetricMode": True})

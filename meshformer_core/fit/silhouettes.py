@@ -9,11 +9,11 @@ its normal.
 
 import numpy as np
 import scipy.sparse as sp
-from scipy.sparse.linalg import cg
 
 from meshformer_core.fit.coarse import silhouette_distance
 from meshformer_core.fit.config import DEFAULT, FitConfig
 from meshformer_core.geometry.cameras import directions_to_camera, pixels_to_metres, project
+from meshformer_core.geometry.linalg import solve_spd
 from meshformer_core.geometry.mesh import vertex_normals
 from meshformer_core.geometry.meshops import graph_laplacian
 from meshformer_core.geometry.raster import coverage
@@ -56,7 +56,6 @@ def fit_silhouettes(vertices, faces, views, distances, config: FitConfig = DEFAU
         seen = (count > 0).astype(np.float64)
         lhs = (sp.diags(seen + config.silhouette_screen) +
                config.silhouette_spread * laplacian).tocsr()
-        d, _ = cg(lhs, total / np.maximum(count, 1), rtol=1e-6, maxiter=500,
-                  M=sp.diags(1.0 / lhs.diagonal()))
+        d, _ = solve_spd(lhs, total / np.maximum(count, 1), maxiter=500)
         v = v + d[:, None] * normals
     return v
