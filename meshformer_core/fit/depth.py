@@ -161,8 +161,8 @@ def _solve_depth(diff, weight, step, mu, target, config: FitConfig = DEFAULT):
     least config.iterative_anchor: the later rounds) they are well conditioned, and
     Jacobi-preconditioned CG from the target converges in ~200 iterations, 3x faster than a
     factorisation. With a weak one CG would need thousands, so SuperLU factorises, ordering
-    A^T + A without pivoting (20-30% faster than its defaults). Both give the same solution to 1e-10 (docs/decisions.md,
-    "Fifteenth session")."""
+    A^T + A without pivoting (20-30% faster than its defaults). Both give the same solution to
+    1e-10 (docs/decisions.md, "Fifteenth session")."""
     lhs = (diff.T @ sp.diags(weight) @ diff + sp.diags(mu)).tocsc()
     rhs = diff.T @ (weight * step) + mu * target
     if np.median(mu) >= config.iterative_anchor:
